@@ -1,0 +1,1 @@
+"""Peer codes (LAMMPS) for side-by-side benchmarks."""

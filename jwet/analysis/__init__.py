@@ -1,0 +1,1 @@
+"""Measures of the granular state: grain stress, contact numbers, packing fraction."""

@@ -1,0 +1,416 @@
+"""Grain dynamics: velocity Verlet with Cundall local damping, and quasi-static relaxation.
+
+One step (``fix nve/sphere`` of LAMMPS, half kicks; MODEL_NOTES §2)::
+
+    v ← v + (Δt/2) F/m,  ω ← ω + (Δt/2) T/I            (F, T: damped forces of the last step)
+    x ← x + Δt v,        θ ← θ + Δt ω
+    neighbour list updated; contact history carried over a rebuild
+    F, T ← contacts(x, v, ω) + walls + external            (v, ω at the half step)
+    F_d = F − α |F| sign(v) per degree of freedom          (Cundall local damping)
+    v ← v + (Δt/2) F_d/m, ω ← ω + (Δt/2) T_d/I
+
+Quasi-static relaxation runs steps until the unbalanced-force ratio (mean |F| over the
+grains divided by the mean contact force) falls below a tolerance, or a step cap.
+
+Pure functions of (system, state, grains, material, dt, loads); the host drivers
+(:func:`relax`, :func:`run`) call jitted chunks and handle the neighbour-list overflow
+between them (re-allocate, carry the history over, go on), never truncating a list.
+
+Reference: Cundall, "Distinct element models of rock and soil structure" (1987) for the
+local damping; LAMMPS ``fix nve/sphere`` and ``fix damping/cundall``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jwet.grains import neighbors as nb
+from jwet.grains.contact import pair_contacts
+from jwet.grains.state import GrainError, Grains, GrainState, bead_inertia, bead_mass, check_error
+from jwet.grains.walls import wall_contacts
+from jwet.params import GrainMaterial, rayleigh_time
+
+#: Fraction of the Rayleigh time of the smallest grain used as the default time step
+#: (MODEL_NOTES §2: 0.2 T_R,min = 3.1e-7 s is stable for the paper's grains).
+DEFAULT_DT_FRACTION = 0.2
+
+
+@dataclass(frozen=True)
+class DEM:
+    """Static description of a grain system: cell walls and neighbour-list settings.
+
+    Hashable (it is a static argument of the jitted functions); the jax-md neighbour
+    functions ride along but take no part in equality.
+    """
+
+    inner_radius: float
+    outer_radius: float
+    neighbor: nb.NeighborConfig
+    neighbor_fn: Any = field(compare=False, repr=False)
+
+    @property
+    def n_grains(self) -> int:
+        return self.neighbor.n_grains
+
+
+def make_dem(inner_radius: float, outer_radius: float, n_grains: int, max_radius: float,
+             skin: float | None = None, capacity_multiplier: float = 1.5, n_parked: int | None = None) -> DEM:
+    """Build the static system for ``n_grains`` grains (active + parked) in the annulus.
+
+    Args:
+      max_radius: the largest grain radius that will ever be used (fixes the cut-off).
+      skin: neighbour-list skin [m] (default 0.2 R_max, see :func:`neighbors.suggested_skin`).
+      n_parked: how many padding grains need parking spots (default: all, the safe bound).
+    """
+    skin = nb.suggested_skin(2.0 * max_radius) if skin is None else float(skin)
+    interaction = 2.0 * float(max_radius)
+    cutoff = interaction + skin
+    half = nb.box_half_width(outer_radius, cutoff, n_grains if n_parked is None else n_parked)
+    config = nb.NeighborConfig(n_grains=int(n_grains), interaction_range=interaction, skin=skin,
+                               half_box=half, capacity_multiplier=capacity_multiplier)
+    return DEM(float(inner_radius), float(outer_radius), config, nb.make_neighbor_fn(config))
+
+
+def dem_for_scene(scene, n_grains: int, **kwargs) -> DEM:
+    """:func:`make_dem` for a :class:`jwet.scene.Scene` (cut-off from its largest grain)."""
+    return make_dem(scene.inner_radius, scene.outer_radius, n_grains, 0.5 * scene.max_diameter, **kwargs)
+
+
+def critical_time_step(grains: Grains, material: GrainMaterial) -> float:
+    """The Rayleigh time T_R of the smallest active grain: no step may exceed it (host)."""
+    r = np.asarray(grains.radius)[np.asarray(grains.active)]
+    return rayleigh_time(float(r.min()), material)
+
+
+def default_time_step(grains: Grains, material: GrainMaterial) -> float:
+    """0.2 T_R,min (3.1e-7 s for the paper's grains)."""
+    return DEFAULT_DT_FRACTION * critical_time_step(grains, material)
+
+
+def check_time_step(dt: float, grains: Grains, material: GrainMaterial) -> None:
+    """Refuse a time step past the critical one, with the numbers."""
+    crit = critical_time_step(grains, material)
+    if not (0.0 < float(dt) <= crit):
+        raise ValueError(
+            f"time step {float(dt):.3g} s is outside (0, T_R,min = {crit:.3g} s], the Rayleigh time of the "
+            f"smallest grain; velocity Verlet with Hertz contacts is unstable there. "
+            f"Use about {DEFAULT_DT_FRACTION * crit:.3g} s (0.2 T_R,min)."
+        )
+
+
+# --------------------------------------------------------------------------- forces
+def evaluate(dem: DEM, position, velocity, spin, pair_history, wall_history, neighbors,
+             grains: Grains, material: GrainMaterial, dt, external_force=None, external_torque=None):
+    """All contact and wall forces at one configuration (pure).
+
+    Returns ``(force, torque, pairs, walls)``: the undamped total force (N, 2) and torque
+    (N,) on each grain including the external loads, and the per-contact dicts of
+    :func:`jwet.grains.contact.pair_contacts` (shape (N, M)) and
+    :func:`jwet.grains.walls.wall_contacts` (shape (N, 2)), whose ``history`` entries are
+    the new tangential histories. ``dt = 0`` evaluates without advancing the history.
+    """
+    n = dem.n_grains
+    idx = neighbors.idx
+    valid = (idx < n) & grains.active[:, None] & grains.active[jnp.minimum(idx, n - 1)]
+    j = jnp.minimum(idx, n - 1)
+    radius = grains.radius
+    e_star = material.effective_young_modulus
+    g_star = material.effective_shear_modulus
+    pairs = pair_contacts(
+        position[:, None, :], position[j], velocity[:, None, :], velocity[j],
+        spin[:, None], spin[j], radius[:, None], radius[j],
+        pair_history, valid, e_star, g_star, material.friction, dt,
+    )
+    walls = wall_contacts(position, velocity, spin, radius, grains.active, wall_history,
+                          dem.inner_radius, dem.outer_radius, e_star, g_star, material.friction, dt)
+    force = pairs["force"].sum(axis=1) + walls["force"].sum(axis=1)
+    torque = pairs["torque"].sum(axis=1) + walls["torque"].sum(axis=1)
+    if external_force is not None:
+        force = force + external_force
+    if external_torque is not None:
+        torque = torque + external_torque
+    active = grains.active
+    force = jnp.where(active[:, None], force, 0.0)
+    torque = jnp.where(active, torque, 0.0)
+    return force, torque, pairs, walls
+
+
+def unbalanced_force_ratio(force, pairs, walls, active):
+    """Mean |F| over the active grains divided by the mean |F_c| over the contacts.
+
+    Zero when nothing pushes (no contact, no load); infinite for a loaded grain with no
+    contact anywhere.
+    """
+    n_active = jnp.maximum(jnp.sum(active), 1)
+    mean_unbalanced = jnp.sum(jnp.where(active, _norm(force), 0.0)) / n_active
+    contact_sum = jnp.sum(jnp.where(pairs["in_contact"], _norm(pairs["force"]), 0.0)) + jnp.sum(
+        jnp.where(walls["in_contact"], _norm(walls["force"]), 0.0))
+    n_contacts = jnp.sum(pairs["in_contact"]) + jnp.sum(walls["in_contact"])
+    mean_contact = contact_sum / jnp.maximum(n_contacts, 1)
+    return jnp.where(mean_contact > 0, mean_unbalanced / jnp.where(mean_contact > 0, mean_contact, 1.0),
+                     jnp.where(mean_unbalanced > 0, jnp.inf, 0.0))
+
+
+def _norm(v):
+    sq = jnp.sum(v * v, axis=-1)
+    return jnp.sqrt(jnp.where(sq > 0, sq, 0.0))
+
+
+def cundall_damping(force, velocity, alpha):
+    """F_d = F − α |F| sign(v), component-wise (Cundall local damping)."""
+    return force - alpha * jnp.abs(force) * jnp.sign(velocity)
+
+
+def _stability_number(pairs, walls, grains: Grains, material: GrainMaterial, idx, dt):
+    """max ω Δt over all contacts, normal and tangential (with rotation), ω² = k / m_eff."""
+    n = grains.radius.shape[0]
+    j = jnp.minimum(idx, n - 1)
+    m = bead_mass(grains.radius, material.density)
+    inertia = bead_inertia(grains.radius, material.density)
+    inv_m = 1.0 / m
+    inv_rot = grains.radius**2 / inertia
+    inv_n_pair = inv_m[:, None] + inv_m[j]
+    inv_t_pair = inv_n_pair + inv_rot[:, None] + inv_rot[j]
+    w2 = jnp.maximum(pairs["stiffness_n"] * inv_n_pair, pairs["stiffness_t"] * inv_t_pair)
+    w2_wall = jnp.maximum(walls["stiffness_n"] * inv_m[:, None],
+                          walls["stiffness_t"] * (inv_m + inv_rot)[:, None])
+    w2max = jnp.maximum(jnp.max(jnp.where(pairs["in_contact"], w2, 0.0)),
+                        jnp.max(jnp.where(walls["in_contact"], w2_wall, 0.0)))
+    return jnp.sqrt(w2max) * dt
+
+
+def _error_bits(position, velocity, force, pairs, walls, grains, material, idx, dt):
+    finite = (jnp.all(jnp.isfinite(position)) & jnp.all(jnp.isfinite(velocity))
+              & jnp.all(jnp.isfinite(force)))
+    err = jnp.where(finite, 0, int(GrainError.NONFINITE))
+    unstable = _stability_number(pairs, walls, grains, material, idx, dt) > 2.0
+    err = err | jnp.where(unstable, int(GrainError.UNSTABLE_TIMESTEP), 0)
+    n = grains.radius.shape[0]
+    rmin_pair = jnp.minimum(grains.radius[:, None], grains.radius[jnp.minimum(idx, n - 1)])
+    too_deep = jnp.any(pairs["overlap"] > 0.5 * rmin_pair) | jnp.any(walls["overlap"] > 0.5 * grains.radius[:, None])
+    err = err | jnp.where(too_deep, int(GrainError.EXCESSIVE_OVERLAP), 0)
+    return err.astype(jnp.int32)
+
+
+# --------------------------------------------------------------------------- state
+def init_state(dem: DEM, position, grains: Grains, material: GrainMaterial, velocity=None, spin=None,
+               external_force=None, external_torque=None, neighbors=None) -> GrainState:
+    """A state at rest (unless velocities are given), with a freshly allocated neighbour list.
+
+    Host function (allocation fixes the list capacity). Pass ``neighbors`` to reuse a list
+    of a given capacity (it is rebuilt at ``position``).
+    """
+    position = jnp.asarray(position)
+    n = dem.n_grains
+    if position.shape != (n, 2):
+        raise ValueError(f"positions must have shape ({n}, 2) for this system, got {position.shape}")
+    if neighbors is None:
+        neighbors = nb.allocate(dem.neighbor_fn, position, dem.neighbor)
+    else:
+        neighbors = nb.force_rebuild(neighbors, position, dem.neighbor)
+    if bool(neighbors.did_buffer_overflow):
+        raise RuntimeError("neighbour list allocation overflowed; increase capacity_multiplier")
+    dtype = position.dtype
+    velocity = jnp.zeros((n, 2), dtype) if velocity is None else jnp.asarray(velocity, dtype)
+    spin = jnp.zeros((n,), dtype) if spin is None else jnp.asarray(spin, dtype)
+    pair_history = jnp.zeros(neighbors.idx.shape, dtype)
+    wall_history = jnp.zeros((n, 2), dtype)
+    force, torque, pairs, walls = evaluate(dem, position, velocity, spin, pair_history, wall_history,
+                                           neighbors, grains, material, 0.0, external_force, external_torque)
+    ratio = unbalanced_force_ratio(force, pairs, walls, grains.active)
+    return GrainState(
+        position=position, velocity=velocity, spin=spin, angle=jnp.zeros((n,), dtype),
+        force=cundall_damping(force, velocity, material.local_damping),
+        torque=cundall_damping(torque, spin, material.local_damping),
+        pair_history=pair_history, wall_history=wall_history, neighbors=neighbors,
+        unbalanced_ratio=ratio, error=jnp.zeros((), jnp.int32), step=jnp.zeros((), jnp.int32),
+    )
+
+
+def step(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt,
+         external_force=None, external_torque=None) -> GrainState:
+    """One velocity-Verlet step with Cundall damping (pure; see the module docstring).
+
+    A step whose neighbour-list rebuild overflows is rejected: the returned state is the
+    input state with the ``NEIGHBOR_OVERFLOW`` bit set.
+    """
+    active = grains.active
+    m = bead_mass(grains.radius, material.density)
+    inertia = bead_inertia(grains.radius, material.density)
+    half = 0.5 * dt
+    v_half = jnp.where(active[:, None], state.velocity + half * state.force / m[:, None], 0.0)
+    w_half = jnp.where(active, state.spin + half * state.torque / inertia, 0.0)
+    position = state.position + dt * v_half
+    angle = state.angle + dt * w_half
+
+    neighbors = nb.update(state.neighbors, position, dem.neighbor)
+    overflow = neighbors.did_buffer_overflow.astype(bool)
+    pair_history = jax.lax.cond(
+        nb.was_rebuilt(state.neighbors, neighbors),
+        lambda h: nb.remap_history(state.neighbors.idx, h, neighbors.idx, dem.n_grains),
+        lambda h: h,
+        state.pair_history,
+    )
+    force, torque, pairs, walls = evaluate(dem, position, v_half, w_half, pair_history, state.wall_history,
+                                           neighbors, grains, material, dt, external_force, external_torque)
+    alpha = material.local_damping
+    force_d = cundall_damping(force, v_half, alpha)
+    torque_d = cundall_damping(torque, w_half, alpha)
+    velocity = jnp.where(active[:, None], v_half + half * force_d / m[:, None], 0.0)
+    spin = jnp.where(active, w_half + half * torque_d / inertia, 0.0)
+
+    err = _error_bits(position, velocity, force, pairs, walls, grains, material, neighbors.idx, dt)
+    new = GrainState(
+        position=position, velocity=velocity, spin=spin, angle=angle, force=force_d, torque=torque_d,
+        pair_history=pairs["history"], wall_history=walls["history"], neighbors=neighbors,
+        unbalanced_ratio=unbalanced_force_ratio(force, pairs, walls, active),
+        error=state.error | err, step=state.step + 1,
+    )
+    rejected = state.replace(error=state.error | int(GrainError.NEIGHBOR_OVERFLOW))
+    return jax.tree.map(lambda a, b: jnp.where(overflow, a, b), rejected, new)
+
+
+def _run_while(dem, state, grains, material, dt, max_steps, tolerance, external_force, external_torque):
+    """Steps until converged (ratio < tolerance), an error, or ``max_steps`` in this call."""
+    start = state.step
+
+    def cond(s):
+        busy = (s.step - start) < max_steps
+        ok = s.error == 0
+        unconverged = ~(s.unbalanced_ratio < tolerance) | (s.step == start)
+        return busy & ok & unconverged
+
+    def body(s):
+        return step(dem, s, grains, material, dt, external_force, external_torque)
+
+    return jax.lax.while_loop(cond, body, state)
+
+
+@functools.partial(jax.jit, static_argnames=("dem",))
+def relax_chunk(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt, max_steps,
+                tolerance, external_force=None, external_torque=None) -> GrainState:
+    """Jitted: at most ``max_steps`` steps, stopping early at convergence or on an error.
+
+    ``tolerance = -1`` never converges (a plain run of ``max_steps``). Under ``vmap``
+    every member stops on its own condition (the batched loop freezes finished members).
+    """
+    return _run_while(dem, state, grains, material, dt, max_steps, tolerance, external_force, external_torque)
+
+
+@functools.partial(jax.jit, static_argnames=("dem", "n_steps"))
+def run_scan(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt, n_steps: int,
+             external_force=None, external_torque=None) -> GrainState:
+    """Jitted: exactly ``n_steps`` steps with ``lax.scan`` (steps after an error are no-ops)."""
+
+    def body(s, _):
+        new = step(dem, s, grains, material, dt, external_force, external_torque)
+        keep = s.error != 0
+        return jax.tree.map(lambda a, b: jnp.where(keep, a, b), s, new), None
+
+    state, _ = jax.lax.scan(body, state, None, length=n_steps)
+    return state
+
+
+# --------------------------------------------------------------------------- host drivers
+class RelaxOutcome(enum.IntEnum):
+    CONVERGED = 0
+    CAPPED = 1
+    FAILED = 2
+
+
+@dataclass(frozen=True)
+class RelaxResult:
+    """What a relaxation did: outcome, steps taken, final ratio, error code, re-allocations."""
+
+    outcome: RelaxOutcome
+    steps: int
+    unbalanced_ratio: float
+    error: int
+    reallocations: int
+
+    @property
+    def message(self) -> str:
+        if self.outcome == RelaxOutcome.CONVERGED:
+            return f"converged in {self.steps} steps (unbalanced-force ratio {self.unbalanced_ratio:.3g})"
+        if self.outcome == RelaxOutcome.CAPPED:
+            return f"step cap reached after {self.steps} steps (unbalanced-force ratio {self.unbalanced_ratio:.3g})"
+        return f"failed after {self.steps} steps: {GrainError.describe(self.error)}"
+
+
+def recover_overflow(dem: DEM, state: GrainState) -> GrainState:
+    """Host: re-allocate a larger neighbour list and carry the history over."""
+    new_nbrs, history = nb.reallocate(dem.neighbor_fn, state.neighbors, state.pair_history,
+                                      state.position, dem.neighbor)
+    return state.replace(neighbors=new_nbrs, pair_history=history,
+                         error=state.error & ~int(GrainError.NEIGHBOR_OVERFLOW))
+
+
+def relax(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt, *,
+          tolerance: float = 1e-4, max_steps: int = 200_000, chunk: int = 5_000,
+          external_force=None, external_torque=None, progress: Callable[[int, float], None] | None = None,
+          raise_on_failure: bool = False):
+    """Quasi-static relaxation to an unbalanced-force ratio below ``tolerance``.
+
+    Runs jitted chunks of at most ``chunk`` steps; between chunks the host re-allocates
+    an overflowed neighbour list (carrying the contact history) and checks the error code.
+    ``progress(steps, ratio)`` is called after each chunk. Returns ``(state, RelaxResult)``.
+    """
+    steps_done = 0
+    reallocations = 0
+    while True:
+        budget = min(chunk, max_steps - steps_done)
+        before = int(state.step)
+        state = relax_chunk(dem, state, grains, material, dt, budget, tolerance, external_force, external_torque)
+        steps_done += int(state.step) - before
+        code = int(state.error)
+        if code & GrainError.NEIGHBOR_OVERFLOW:
+            state = recover_overflow(dem, state)
+            reallocations += 1
+            code = int(state.error)
+        ratio = float(state.unbalanced_ratio)
+        if progress is not None:
+            progress(steps_done, ratio)
+        if code:
+            result = RelaxResult(RelaxOutcome.FAILED, steps_done, ratio, code, reallocations)
+            if raise_on_failure:
+                check_error(code, "relax")
+            return state, result
+        if ratio < tolerance and steps_done > 0:
+            return state, RelaxResult(RelaxOutcome.CONVERGED, steps_done, ratio, 0, reallocations)
+        if steps_done >= max_steps:
+            return state, RelaxResult(RelaxOutcome.CAPPED, steps_done, ratio, 0, reallocations)
+
+
+def run(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt, n_steps: int, *,
+        chunk: int = 5_000, external_force=None, external_torque=None) -> GrainState:
+    """Exactly ``n_steps`` steps (no convergence test), recovering from overflow on the host.
+
+    Raises ``FloatingPointError`` with the reason if the dynamics fail.
+    """
+    done = 0
+    while done < n_steps:
+        budget = min(chunk, n_steps - done)
+        before = int(state.step)
+        state = relax_chunk(dem, state, grains, material, dt, budget, -1.0, external_force, external_torque)
+        done += int(state.step) - before
+        if int(state.error) & GrainError.NEIGHBOR_OVERFLOW:
+            state = recover_overflow(dem, state)
+        check_error(state.error, "run")
+    return state
+
+
+@functools.partial(jax.jit, static_argnames=("dem",))
+def contacts_now(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial,
+                 external_force=None, external_torque=None):
+    """The contact forces of a state without advancing anything (for measures)."""
+    return evaluate(dem, state.position, state.velocity, state.spin, state.pair_history, state.wall_history,
+                    state.neighbors, grains, material, 0.0, external_force, external_torque)

@@ -1,0 +1,157 @@
+"""Neighbour lists (jax-md, Dense format) for grains in the annulus, and contact history.
+
+jax-md builds the list with a cell list in a square box [0, L)²; jwet's cell is centred
+on the origin, so positions are shifted by L/2 on the way in. The list holds every pair
+closer than ``2 R_max + skin`` when it was built and is rebuilt (inside ``update``) as
+soon as a grain has moved more than skin/2 since then, so no contact can be missed.
+
+Two things the list does not do for us:
+
+* **Overflow.** ``allocate`` fixes the row capacity; when a rebuild finds more neighbours
+  than that, jax-md sets an error bit and the list is not usable. The dynamics reject
+  such a step and the host re-allocates (:func:`reallocate`), never truncating.
+* **Contact history.** Rows are reordered at every rebuild; the tangential-force history
+  is carried over by matching neighbour indices row by row (:func:`remap_history`).
+
+Inactive (padding) grains are parked outside the rim on a lattice whose spacing exceeds
+the cut-off, so they never enter anyone's list, and a batch of scenes with different
+grain counts shares one capacity.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax_md import partition, space
+
+
+@dataclass(frozen=True)
+class NeighborConfig:
+    """Static settings of the grain neighbour list.
+
+    Attributes:
+      n_grains: N, the padded number of grains (active and parked).
+      interaction_range: 2 R_max, the largest centre distance at which two grains touch.
+      skin: extra distance kept in the list [m]; the list is rebuilt when a grain moves
+        more than skin/2.
+      half_box: half the side of jax-md's square box; grains and parking spots lie within.
+      capacity_multiplier: head-room over the occupancy found at allocation.
+    """
+
+    n_grains: int
+    interaction_range: float
+    skin: float
+    half_box: float
+    capacity_multiplier: float = 1.5
+
+    @property
+    def cutoff(self) -> float:
+        return self.interaction_range + self.skin
+
+
+def box_half_width(outer_radius: float, cutoff: float, n_parked: int) -> float:
+    """Half side of a square box holding the cell and ``n_parked`` parking spots.
+
+    Parking spots sit on a square lattice of spacing 1.5 × cut-off, at least one cut-off
+    outside the rim; the box grows until the lattice has room for all of them.
+    """
+    half = outer_radius + 2.0 * cutoff
+    while len(parking_positions(n_parked, outer_radius, cutoff, half)) < n_parked:
+        half *= 1.25
+    return half
+
+
+def parking_positions(n: int, outer_radius: float, cutoff: float, half_box: float) -> np.ndarray:
+    """Up to ``n`` lattice points in the box corners, farther than R_out + cut-off from the centre."""
+    if n <= 0:
+        return np.zeros((0, 2))
+    spacing = 1.5 * cutoff
+    margin = 0.5 * cutoff
+    ticks = np.arange(-half_box + margin, half_box - margin, spacing)
+    gx, gy = np.meshgrid(ticks, ticks, indexing="ij")
+    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    far = np.hypot(pts[:, 0], pts[:, 1]) > outer_radius + 1.5 * cutoff
+    return pts[far][:n]
+
+
+def make_neighbor_fn(config: NeighborConfig):
+    """The jax-md neighbour-list functions for ``config`` (Dense format, cell list)."""
+    displacement, _ = space.free()
+    box = 2.0 * config.half_box
+    return partition.neighbor_list(
+        displacement,
+        box,
+        r_cutoff=config.interaction_range,
+        dr_threshold=config.skin,
+        capacity_multiplier=config.capacity_multiplier,
+        format=partition.NeighborListFormat.Dense,
+    )
+
+
+def to_box(position, config: NeighborConfig):
+    """Cell coordinates (origin at the centre) to jax-md box coordinates [0, L)²."""
+    return position + config.half_box
+
+
+def allocate(neighbor_fn, position, config: NeighborConfig, extra_capacity: int = 0):
+    """Allocate a list on the host (not jittable: it fixes the row capacity)."""
+    return neighbor_fn.allocate(to_box(jnp.asarray(position), config), extra_capacity=extra_capacity)
+
+
+def update(neighbors, position, config: NeighborConfig):
+    """Update (rebuilding when needed) inside jit; check ``did_buffer_overflow`` after."""
+    return neighbors.update(to_box(position, config))
+
+
+def force_rebuild(neighbors, position, config: NeighborConfig):
+    """Rebuild at the list's current capacity, whatever the displacements (jittable).
+
+    Used to give every member of a batch a list of one shared capacity: allocate once
+    from the densest member, then rebuild that template for each member.
+    """
+    far = jnp.full_like(neighbors.reference_position, jnp.inf)
+    return update(dataclasses.replace(neighbors, reference_position=far), position, config)
+
+
+def was_rebuilt(old, new) -> jax.Array:
+    """True when ``new`` was rebuilt from scratch rather than carried over from ``old``."""
+    return jnp.any(old.reference_position != new.reference_position)
+
+
+def remap_history(old_idx, old_history, new_idx, n_grains: int):
+    """Carry per-pair history from old rows to new rows by neighbour index.
+
+    new[i, k] = old[i, l] where old_idx[i, l] == new_idx[i, k] (a real neighbour), else 0.
+    Works on rows of different widths (after a re-allocation). O(N M_old M_new).
+    """
+    match = (new_idx[:, :, None] == old_idx[:, None, :]) & (new_idx[:, :, None] < n_grains)
+    return jnp.sum(jnp.where(match, old_history[:, None, :], 0.0), axis=-1)
+
+
+def reallocate(neighbor_fn, old_neighbors, old_history, position, config: NeighborConfig):
+    """Host-side recovery from an overflow: a bigger list, with the history carried over.
+
+    ``old_neighbors`` must be the last list that did not overflow (its ``idx`` is valid).
+    The new capacity is the occupancy found now times the capacity multiplier.
+    """
+    new = allocate(neighbor_fn, position, config)
+    if new.idx.shape[1] <= old_neighbors.idx.shape[1]:
+        new = allocate(neighbor_fn, position, config,
+                       extra_capacity=old_neighbors.idx.shape[1] + 1 - new.idx.shape[1])
+    history = remap_history(old_neighbors.idx, old_history, new.idx, config.n_grains)
+    return new, history
+
+
+def suggested_skin(mean_diameter: float) -> float:
+    """Default skin: a tenth of the mean diameter (rebuilds every ~skin/(2 v Δt) steps)."""
+    return 0.1 * mean_diameter
+
+
+def padded_count(n: int, multiple: int = 1) -> int:
+    """Round a grain count up to a multiple (batches share one padded size)."""
+    return int(math.ceil(n / multiple) * multiple)

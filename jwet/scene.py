@@ -1,0 +1,159 @@
+"""The radial Hele-Shaw cell: geometry of the annulus and of the grain population.
+
+Everything here is static (Python floats and ints): it fixes array shapes and capacities,
+so it lives apart from the array parameters of :mod:`jwet.params` that are swept and
+differentiated. SI units throughout.
+
+Named scenes
+------------
+``paper``   the cell of Meng et al. (2020): R_in 0.5 mm, R_out 13.25 mm, h 330 µm,
+            d 300 µm ± 10 %; about 5250 grains at φ0 = 0.68 and 6480 at 0.84.
+``medium``  same grains, R_out 5.5 mm (about 1100 grains at φ0 = 0.84): benchmarks.
+``small``   same grains, R_out 4.0 mm (about 580 grains at φ0 = 0.84): the default run.
+``tiny``    same grains, R_out 2.5 mm (about 220 grains at φ0 = 0.84): unit tests.
+``large``   same grains, R_out 26.5 mm (about 26 000 grains at φ0 = 0.84): scaling.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Static geometry of the annulus and of the grain size distribution (SI units).
+
+    Attributes:
+      name: a label.
+      inner_radius: R_in, radius of the injection port [m].
+      outer_radius: R_out, radius of the outlet rim [m].
+      gap: h, the Hele-Shaw gap between the plates [m].
+      mean_diameter: d, mean grain diameter [m].
+      diameter_cv: standard deviation of the diameter over its mean (0.10 in the paper).
+      diameter_truncation: diameters are drawn from a normal law truncated at
+        ± ``diameter_truncation`` standard deviations (a choice: the paper gives only the
+        mean and the spread; truncation keeps the smallest grain, and so the time step,
+        bounded).
+    """
+
+    name: str = "custom"
+    inner_radius: float = 0.5e-3
+    outer_radius: float = 13.25e-3
+    gap: float = 330e-6
+    mean_diameter: float = 300e-6
+    diameter_cv: float = 0.10
+    diameter_truncation: float = 2.5
+
+    def __post_init__(self):
+        if not (0.0 < self.inner_radius < self.outer_radius):
+            raise ValueError(
+                f"Scene {self.name!r}: need 0 < inner_radius < outer_radius, got "
+                f"{self.inner_radius} m and {self.outer_radius} m"
+            )
+        if self.gap <= 0 or self.mean_diameter <= 0:
+            raise ValueError(f"Scene {self.name!r}: gap and mean_diameter must be positive")
+        if not (0.0 <= self.diameter_cv < 0.5):
+            raise ValueError(f"Scene {self.name!r}: diameter_cv must lie in [0, 0.5), got {self.diameter_cv}")
+        if self.outer_radius - self.inner_radius < 4 * self.mean_diameter:
+            raise ValueError(
+                f"Scene {self.name!r}: the annulus ({self.outer_radius - self.inner_radius:.3g} m wide) "
+                f"must be at least 4 grain diameters wide ({4 * self.mean_diameter:.3g} m)"
+            )
+
+    # ----------------------------------------------------------------- derived geometry
+    @property
+    def cell_area(self) -> float:
+        """Area of the annulus, π (R_out² − R_in²) [m²]."""
+        return math.pi * (self.outer_radius**2 - self.inner_radius**2)
+
+    @property
+    def max_diameter(self) -> float:
+        return self.mean_diameter * (1.0 + self.diameter_truncation * self.diameter_cv)
+
+    @property
+    def min_diameter(self) -> float:
+        return self.mean_diameter * (1.0 - self.diameter_truncation * self.diameter_cv)
+
+    def mean_grain_area(self) -> float:
+        """E[π R²] of the (untruncated) diameter law: π d² (1 + cv²) / 4."""
+        return math.pi * self.mean_diameter**2 * (1.0 + self.diameter_cv**2) / 4.0
+
+    def grain_count(self, phi0: float) -> int:
+        """Number of grains that fill the annulus to packing fraction ``phi0``.
+
+        N = round(φ0 · A_cell / E[π R²]); the packing generator then rescales the drawn
+        radii so that Σ π R_i² = φ0 · A_cell exactly.
+        """
+        check_phi0(phi0)
+        return max(1, int(round(phi0 * self.cell_area / self.mean_grain_area())))
+
+    def replace(self, **changes) -> "Scene":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+#: The densest packing of equal disks, π / (2√3); no disordered packing reaches it.
+PHI_HEXAGONAL = math.pi / (2.0 * math.sqrt(3.0))
+
+
+def check_phi0(phi0: float) -> None:
+    """Refuse a packing fraction that no disordered disk packing can have."""
+    if not (0.0 < float(phi0) < PHI_HEXAGONAL):
+        raise ValueError(
+            f"phi0 = {phi0} is not a packing fraction of disks: it must lie in (0, {PHI_HEXAGONAL:.4f}) "
+            "(0.9069 is the hexagonal close packing; the paper spans 0.68 to 0.84)"
+        )
+
+
+_NAMED = {
+    "paper": Scene(name="paper"),
+    "medium": Scene(name="medium", outer_radius=5.5e-3),
+    "small": Scene(name="small", outer_radius=4.0e-3),
+    "tiny": Scene(name="tiny", outer_radius=2.5e-3),
+    "large": Scene(name="large", outer_radius=26.5e-3),
+}
+
+SCENE_NAMES = tuple(_NAMED)
+
+
+def scene_by_name(name: str) -> Scene:
+    """One of the named scenes (``paper``, ``medium``, ``small``, ``tiny``, ``large``)."""
+    try:
+        return _NAMED[name]
+    except KeyError:
+        raise ValueError(f"unknown scene {name!r}; named scenes are {', '.join(SCENE_NAMES)}") from None
+
+
+def scene_from_dict(table: dict) -> Scene:
+    """A scene from a mapping; ``base = "<name>"`` starts from a named scene."""
+    table = dict(table)
+    base = table.pop("base", None)
+    fields = {f.name for f in dataclasses.fields(Scene)}
+    unknown = set(table) - fields
+    if unknown:
+        raise ValueError(f"unknown scene keys {sorted(unknown)}; known keys are {sorted(fields)}")
+    start = scene_by_name(base) if base else Scene()
+    return start.replace(**table)
+
+
+def load_scene(path_or_name: str | Path) -> Scene:
+    """A scene from a TOML file (its ``[scene]`` table) or by name.
+
+    Example file::
+
+        [scene]
+        base = "paper"          # optional: start from a named scene
+        outer_radius = 6.0e-3   # metres
+    """
+    p = Path(path_or_name)
+    if p.suffix == ".toml" or p.exists():
+        with open(p, "rb") as fh:
+            doc = tomllib.load(fh)
+        return scene_from_dict(doc.get("scene", doc))
+    return scene_by_name(str(path_or_name))
