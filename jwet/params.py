@@ -69,9 +69,12 @@ def rayleigh_time(radius: float, material: GrainMaterial) -> float:
     """Rayleigh wave time T_R = π R √(ρ/G) / (0.1631 ν + 0.8766) [s] (MODEL_NOTES §2).
 
     2.24 µs for R = 150 µm with the paper's material. The critical DEM time step of a
-    Hertzian packing is a fraction of T_R of the smallest grain.
+    Hertzian packing is a fraction of T_R of the smallest grain. For a batch of
+    materials (arrays), the smallest T_R of the batch.
     """
-    rho = float(material.density)
-    g = float(material.shear_modulus)
-    nu = float(material.poisson_ratio)
-    return math.pi * radius * math.sqrt(rho / g) / (0.1631 * nu + 0.8766)
+    import numpy as np
+
+    rho = np.asarray(material.density, dtype=float)
+    g = np.asarray(material.shear_modulus, dtype=float)
+    nu = np.asarray(material.poisson_ratio, dtype=float)
+    return float(np.min(math.pi * radius * np.sqrt(rho / g) / (0.1631 * nu + 0.8766)))

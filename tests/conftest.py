@@ -7,3 +7,18 @@ jwet.config); the tests enable it once here, before any array is created.
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def tiny_packings():
+    """DEM packings of the 'tiny' scene (R_out 2.5 mm) at the two ends of the paper's range.
+
+    Made once per test session (about 20 s each on 2 cores): {0.68: Packing, 0.84: Packing}.
+    """
+    from jwet.grains.packing import pack
+    from jwet.scene import scene_by_name
+
+    scene = scene_by_name("tiny")
+    return {phi: pack(scene, phi, seed=7) for phi in (0.68, 0.84)}

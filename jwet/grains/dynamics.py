@@ -357,13 +357,16 @@ def recover_overflow(dem: DEM, state: GrainState) -> GrainState:
 def relax(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt, *,
           tolerance: float = 1e-4, max_steps: int = 200_000, chunk: int = 5_000,
           external_force=None, external_torque=None, progress: Callable[[int, float], None] | None = None,
-          raise_on_failure: bool = False):
+          raise_on_failure: bool = False, check_dt: bool = True):
     """Quasi-static relaxation to an unbalanced-force ratio below ``tolerance``.
 
     Runs jitted chunks of at most ``chunk`` steps; between chunks the host re-allocates
     an overflowed neighbour list (carrying the contact history) and checks the error code.
     ``progress(steps, ratio)`` is called after each chunk. Returns ``(state, RelaxResult)``.
+    A time step past the critical one is refused unless ``check_dt=False``.
     """
+    if check_dt:
+        check_time_step(dt, grains, material)
     steps_done = 0
     reallocations = 0
     while True:
@@ -391,11 +394,14 @@ def relax(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, 
 
 
 def run(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt, n_steps: int, *,
-        chunk: int = 5_000, external_force=None, external_torque=None) -> GrainState:
+        chunk: int = 5_000, external_force=None, external_torque=None, check_dt: bool = True) -> GrainState:
     """Exactly ``n_steps`` steps (no convergence test), recovering from overflow on the host.
 
-    Raises ``FloatingPointError`` with the reason if the dynamics fail.
+    Raises ``FloatingPointError`` with the reason if the dynamics fail, ``ValueError`` for
+    a time step past the critical one (unless ``check_dt=False``).
     """
+    if check_dt:
+        check_time_step(dt, grains, material)
     done = 0
     while done < n_steps:
         budget = min(chunk, n_steps - done)

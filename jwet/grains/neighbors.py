@@ -98,9 +98,19 @@ def to_box(position, config: NeighborConfig):
     return position + config.half_box
 
 
+#: One cell-list function per (neighbour functions, cell capacity, cell size): jax-md makes
+#: a new closure at every allocation, and a new closure in a static field means a new jit
+#: compilation and lists that cannot be stacked for vmap. The closures of equal keys are
+#: built from the same arguments and behave identically.
+_CELL_LIST_FNS: dict = {}
+
+
 def allocate(neighbor_fn, position, config: NeighborConfig, extra_capacity: int = 0):
     """Allocate a list on the host (not jittable: it fixes the row capacity)."""
-    return neighbor_fn.allocate(to_box(jnp.asarray(position), config), extra_capacity=extra_capacity)
+    nbrs = neighbor_fn.allocate(to_box(jnp.asarray(position), config), extra_capacity=extra_capacity)
+    key = (id(neighbor_fn), nbrs.cell_list_capacity, float(nbrs.cell_size) if nbrs.cell_size is not None else None)
+    cached = _CELL_LIST_FNS.setdefault(key, (neighbor_fn, nbrs.cell_list_fn))
+    return dataclasses.replace(nbrs, cell_list_fn=cached[1])
 
 
 def update(neighbors, position, config: NeighborConfig):

@@ -1,0 +1,189 @@
+"""DEM throughput: particle-steps per second of the full grain step, jwet against LAMMPS.
+
+The full step is what every relaxation runs: contacts (Hertz via jax-md + Mindlin
+history), both walls, Cundall damping and velocity Verlet, with the neighbour-list
+update. Sizes: N ≈ 1000 (the 'medium' scene at φ0 = 0.84), the paper scene (φ0 = 0.84,
+6480 grains) and a larger one ('large', 26 000 grains). jwet runs in float64 and float32;
+compile time is measured apart from run time. LAMMPS (``pair granular`` hertz/material +
+mindlin/force, ``fix damping/cundall``, 1 MPI rank) runs the same packing, same Δt and
+step count, in the same process, one after the other; the ratio is the number to quote
+(the machines are shared and noisy).
+
+Packings: 'medium' and 'paper' are DEM packings from :func:`jwet.grains.packing.pack`
+(cached in benchmarks/.cache/); 'large' is a jittered triangular lattice of the same
+grains at φ = 0.84 (generating a 26 000-grain DEM packing takes longer than the benchmark),
+relaxed for a few hundred steps so that it carries contact forces.
+
+    python benchmarks/dem_throughput.py [--sizes medium paper large] [--steps 1000] [--no-lammps]
+
+Writes benchmarks/results/dem_throughput.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from jwet import io  # noqa: E402
+from jwet.grains import dynamics as dyn  # noqa: E402
+from jwet.grains.packing import draw_radii, pack  # noqa: E402
+from jwet.grains.state import Grains  # noqa: E402
+from jwet.params import GrainMaterial  # noqa: E402
+from jwet.scene import scene_by_name  # noqa: E402
+
+CACHE = ROOT / "benchmarks" / ".cache"
+RESULT = ROOT / "benchmarks" / "results" / "dem_throughput.json"
+PHI0 = 0.84
+
+
+def lattice_packing(scene, phi0, seed=0):
+    """Grains of the scene's law on a jittered triangular lattice filling the annulus at φ0."""
+    rng = np.random.default_rng(seed)
+    radii = draw_radii(scene, phi0, rng)
+    n = radii.size
+    # lattice spacing a: one site per grain over the annulus area
+    a = math.sqrt(2 * scene.cell_area / (math.sqrt(3) * n)) * 0.995
+    rows = np.arange(-scene.outer_radius, scene.outer_radius, a * math.sqrt(3) / 2)
+    sites = []
+    for k, y in enumerate(rows):
+        xs = np.arange(-scene.outer_radius, scene.outer_radius, a) + (a / 2 if k % 2 else 0)
+        sites.extend((x, y) for x in xs)
+    sites = np.array(sites)
+    r = np.hypot(sites[:, 0], sites[:, 1])
+    rmax = radii.max()
+    sites = sites[(r > scene.inner_radius + rmax) & (r < scene.outer_radius - rmax)]
+    if len(sites) < n:
+        raise RuntimeError(f"lattice has {len(sites)} sites for {n} grains")
+    sites = sites[rng.permutation(len(sites))[:n]]
+    sites += rng.uniform(-0.02, 0.02, sites.shape) * a
+    return sites, radii
+
+
+def get_packing(name):
+    scene = scene_by_name(name)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    path = CACHE / f"packing_{name}_{PHI0:.2f}.h5"
+    if name == "large":
+        pos, radii = lattice_packing(scene, PHI0)
+        return scene, pos, radii, "jittered triangular lattice (see module docstring)"
+    if path.exists():
+        p = io.load_packing(path)
+    else:
+        print(f"  generating the {name} packing (cached at {path}) ...", flush=True)
+        p = pack(scene, PHI0, seed=0)
+        io.save_packing(path, p)
+    return scene, p.positions, p.radii, "jwet.grains.packing.pack (DEM radius growth), seed 0"
+
+
+def time_jwet(scene, positions, radii, n_steps, dtype, settle_steps=0):
+    mat = GrainMaterial().as_arrays(dtype)
+    n = radii.size
+    grains = Grains(jnp.asarray(radii, dtype), jnp.ones(n, bool))
+    dem = dyn.dem_for_scene(scene, n, n_parked=0)
+    dt = dyn.default_time_step(grains, GrainMaterial())
+    state = dyn.init_state(dem, jnp.asarray(positions, dtype), grains, mat)
+    if settle_steps:
+        state = dyn.run(dem, state, grains, mat, dt, settle_steps)
+    dt_arr = jnp.asarray(dt, dtype)
+    t0 = time.perf_counter()
+    warm = dyn.run_scan(dem, state, grains, mat, dt_arr, n_steps)
+    warm.position.block_until_ready()
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = dyn.run_scan(dem, warm, grains, mat, dt_arr, n_steps)
+    out.position.block_until_ready()
+    run = time.perf_counter() - t0
+    _, _, pairs, walls = dyn.contacts_now(dem, out, grains, mat)
+    return dict(
+        dtype=jnp.dtype(dtype).name,
+        n_grains=int(n),
+        n_steps=int(n_steps),
+        dt=float(dt),
+        compile_seconds=max(first - run, 0.0),
+        first_call_seconds=first,
+        run_seconds=run,
+        particle_steps_per_second=n * n_steps / run,
+        neighbor_capacity=int(out.neighbors.idx.shape[1]),
+        contacts=int(np.asarray(pairs["in_contact"]).sum() // 2 + np.asarray(walls["in_contact"]).sum()),
+        error=int(out.error),
+    ), np.asarray(out.position)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", nargs="+", default=["medium", "paper", "large"])
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--no-lammps", action="store_true")
+    ap.add_argument("--out", default=str(RESULT))
+    args = ap.parse_args(argv)
+
+    lammps_fn = None
+    if not args.no_lammps:
+        try:
+            sys.path.insert(0, str(ROOT / "benchmarks"))
+            from peers.lammps_dem import run_lammps_dem as lammps_fn  # noqa: E402
+        except Exception as err:  # the peers extra is optional
+            print(f"LAMMPS not available ({err}); jwet only", flush=True)
+
+    results = []
+    for name in args.sizes:
+        scene, pos, radii, how = get_packing(name)
+        print(f"{name}: {radii.size} grains", flush=True)
+        settle = 300 if name == "large" else 0
+        row = dict(scene=name, phi0=PHI0, packing=how, n_grains=int(radii.size))
+        r64, pos64 = time_jwet(scene, pos, radii, args.steps, jnp.float64, settle)
+        print(f"  jwet float64: {r64['particle_steps_per_second']:.3g} particle-steps/s "
+              f"(compile {r64['compile_seconds']:.1f} s, run {r64['run_seconds']:.2f} s, {r64['contacts']} contacts)",
+              flush=True)
+        r32, _ = time_jwet(scene, pos, radii, args.steps, jnp.float32, settle)
+        print(f"  jwet float32: {r32['particle_steps_per_second']:.3g} particle-steps/s "
+              f"(compile {r32['compile_seconds']:.1f} s)", flush=True)
+        row["jwet"] = [r64, r32]
+        if lammps_fn is not None:
+            # LAMMPS starts from the configuration jwet timed (after the same settling).
+            start = pos if not settle else pos64
+            lam = lammps_fn(np.asarray(start), radii, inner_radius=scene.inner_radius,
+                            outer_radius=scene.outer_radius, dt=r64["dt"], n_steps=args.steps)
+            lam.pop("final_positions", None)
+            row["lammps"] = lam
+            row["ratio_jwet_float64_over_lammps"] = r64["particle_steps_per_second"] / lam["particle_steps_per_second"]
+            row["ratio_jwet_float32_over_lammps"] = r32["particle_steps_per_second"] / lam["particle_steps_per_second"]
+            print(f"  LAMMPS:       {lam['particle_steps_per_second']:.3g} particle-steps/s; "
+                  f"jwet/LAMMPS = {row['ratio_jwet_float64_over_lammps']:.2f} (float64), "
+                  f"{row['ratio_jwet_float32_over_lammps']:.2f} (float32)", flush=True)
+        results.append(row)
+
+    doc = dict(
+        benchmark="dem_throughput",
+        description=__doc__.split("\n\n")[0],
+        date=time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        device=str(jax.devices()[0]),
+        backend=jax.default_backend(),
+        cpu_count=os.cpu_count(),
+        platform=platform.platform(),
+        jax_version=jax.__version__,
+        command="python benchmarks/dem_throughput.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        results=results,
+    )
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(doc, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
