@@ -236,23 +236,29 @@ def init_state(dem: DEM, position, grains: Grains, material: GrainMaterial, velo
     )
 
 
-def step(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt,
-         external_force=None, external_torque=None) -> GrainState:
-    """One velocity-Verlet step with Cundall damping (pure; see the module docstring).
-
-    A step whose neighbour-list rebuild overflows is rejected: the returned state is the
-    input state with the ``NEIGHBOR_OVERFLOW`` bit set.
-    """
+def drift(state: GrainState, grains: Grains, material: GrainMaterial, dt):
+    """First half of a step: half kick and drift. Returns (position, angle, v_half, ω_half)."""
     active = grains.active
     m = bead_mass(grains.radius, material.density)
     inertia = bead_inertia(grains.radius, material.density)
     half = 0.5 * dt
     v_half = jnp.where(active[:, None], state.velocity + half * state.force / m[:, None], 0.0)
     w_half = jnp.where(active, state.spin + half * state.torque / inertia, 0.0)
-    position = state.position + dt * v_half
-    angle = state.angle + dt * w_half
+    return state.position + dt * v_half, state.angle + dt * w_half, v_half, w_half
 
-    neighbors = nb.update(state.neighbors, position, dem.neighbor)
+
+def finish(dem: DEM, state: GrainState, drifted, neighbors, grains: Grains, material: GrainMaterial, dt,
+           external_force=None, external_torque=None) -> GrainState:
+    """Second half of a step, given the drifted configuration and its updated neighbour list.
+
+    Carries the history over a rebuild, evaluates the forces, damps and kicks. A list that
+    overflowed rejects the step: the input state is returned with ``NEIGHBOR_OVERFLOW`` set.
+    """
+    position, angle, v_half, w_half = drifted
+    active = grains.active
+    m = bead_mass(grains.radius, material.density)
+    inertia = bead_inertia(grains.radius, material.density)
+    half = 0.5 * dt
     overflow = neighbors.did_buffer_overflow.astype(bool)
     pair_history = jax.lax.cond(
         nb.was_rebuilt(state.neighbors, neighbors),
@@ -277,6 +283,18 @@ def step(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, d
     )
     rejected = state.replace(error=state.error | int(GrainError.NEIGHBOR_OVERFLOW))
     return jax.tree.map(lambda a, b: jnp.where(overflow, a, b), rejected, new)
+
+
+def step(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt,
+         external_force=None, external_torque=None) -> GrainState:
+    """One velocity-Verlet step with Cundall damping (pure; see the module docstring).
+
+    A step whose neighbour-list rebuild overflows is rejected: the returned state is the
+    input state with the ``NEIGHBOR_OVERFLOW`` bit set.
+    """
+    drifted = drift(state, grains, material, dt)
+    neighbors = nb.update(state.neighbors, drifted[0], dem.neighbor)
+    return finish(dem, state, drifted, neighbors, grains, material, dt, external_force, external_torque)
 
 
 def _run_while(dem, state, grains, material, dt, max_steps, tolerance, external_force, external_torque):
