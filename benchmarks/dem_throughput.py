@@ -56,8 +56,10 @@ def lattice_packing(scene, phi0, seed=0):
     rng = np.random.default_rng(seed)
     radii = draw_radii(scene, phi0, rng)
     n = radii.size
-    # lattice spacing a: one site per grain over the annulus area
-    a = math.sqrt(2 * scene.cell_area / (math.sqrt(3) * n)) * 0.995
+    rmax = radii.max()
+    # lattice spacing a: one site per grain over the part of the annulus the centres can reach
+    usable = math.pi * ((scene.outer_radius - rmax) ** 2 - (scene.inner_radius + rmax) ** 2)
+    a = math.sqrt(2 * usable / (math.sqrt(3) * n)) * 0.99
     rows = np.arange(-scene.outer_radius, scene.outer_radius, a * math.sqrt(3) / 2)
     sites = []
     for k, y in enumerate(rows):
@@ -65,7 +67,6 @@ def lattice_packing(scene, phi0, seed=0):
         sites.extend((x, y) for x in xs)
     sites = np.array(sites)
     r = np.hypot(sites[:, 0], sites[:, 1])
-    rmax = radii.max()
     sites = sites[(r > scene.inner_radius + rmax) & (r < scene.outer_radius - rmax)]
     if len(sites) < n:
         raise RuntimeError(f"lattice has {len(sites)} sites for {n} grains")

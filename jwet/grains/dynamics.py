@@ -282,7 +282,8 @@ def finish(dem: DEM, state: GrainState, drifted, neighbors, grains: Grains, mate
         error=state.error | err, step=state.step + 1,
     )
     rejected = state.replace(error=state.error | int(GrainError.NEIGHBOR_OVERFLOW))
-    return jax.tree.map(lambda a, b: jnp.where(overflow, a, b), rejected, new)
+    # A scalar predicate: a real branch (no copy of the whole state) outside vmap.
+    return jax.lax.cond(overflow, lambda: rejected, lambda: new)
 
 
 def step(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt,
@@ -330,9 +331,8 @@ def run_scan(dem: DEM, state: GrainState, grains: Grains, material: GrainMateria
     """Jitted: exactly ``n_steps`` steps with ``lax.scan`` (steps after an error are no-ops)."""
 
     def body(s, _):
-        new = step(dem, s, grains, material, dt, external_force, external_torque)
-        keep = s.error != 0
-        return jax.tree.map(lambda a, b: jnp.where(keep, a, b), s, new), None
+        advance = lambda: step(dem, s, grains, material, dt, external_force, external_torque)  # noqa: E731
+        return jax.lax.cond(s.error != 0, lambda: s, advance), None
 
     state, _ = jax.lax.scan(body, state, None, length=n_steps)
     return state
