@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jwet.grains import neighbors as nb
-from jwet.grains.contact import pair_contacts
+from jwet.grains.contact import pair_contacts, safe_norm
 from jwet.grains.state import GrainError, Grains, GrainState, bead_inertia, bead_mass, check_error
 from jwet.grains.walls import wall_contacts
 from jwet.params import GrainMaterial, rayleigh_time
@@ -151,18 +151,13 @@ def unbalanced_force_ratio(force, pairs, walls, active):
     contact anywhere.
     """
     n_active = jnp.maximum(jnp.sum(active), 1)
-    mean_unbalanced = jnp.sum(jnp.where(active, _norm(force), 0.0)) / n_active
-    contact_sum = jnp.sum(jnp.where(pairs["in_contact"], _norm(pairs["force"]), 0.0)) + jnp.sum(
-        jnp.where(walls["in_contact"], _norm(walls["force"]), 0.0))
+    mean_unbalanced = jnp.sum(jnp.where(active, safe_norm(force), 0.0)) / n_active
+    contact_sum = jnp.sum(jnp.where(pairs["in_contact"], safe_norm(pairs["force"]), 0.0)) + jnp.sum(
+        jnp.where(walls["in_contact"], safe_norm(walls["force"]), 0.0))
     n_contacts = jnp.sum(pairs["in_contact"]) + jnp.sum(walls["in_contact"])
     mean_contact = contact_sum / jnp.maximum(n_contacts, 1)
     return jnp.where(mean_contact > 0, mean_unbalanced / jnp.where(mean_contact > 0, mean_contact, 1.0),
                      jnp.where(mean_unbalanced > 0, jnp.inf, 0.0))
-
-
-def _norm(v):
-    sq = jnp.sum(v * v, axis=-1)
-    return jnp.sqrt(jnp.where(sq > 0, sq, 0.0))
 
 
 def cundall_damping(force, velocity, alpha):
