@@ -43,10 +43,12 @@ import numpy as np
 
 
 def import_lammps():
-    """Import ``lammps``, preloading the environment's ``libmpi.so.12`` (the wheel needs it).
+    """Import the ``lammps`` Python module, preloading the MPI library shipped in the environment.
 
-    Without this, ``lammps.lammps()`` fails unless LD_LIBRARY_PATH contains ``<prefix>/lib``.
-    Raises ImportError when LAMMPS is not usable.
+    The PyPI wheel ``lammps[mpi]`` links against ``libmpi.so.12``, which lives in ``<prefix>/lib`` of
+    the virtual environment; without ``LD_LIBRARY_PATH`` pointing there the import fails with an
+    OSError. Preloading the library with RTLD_GLOBAL has the same effect. Raises ImportError when
+    LAMMPS is not usable.
     """
     try:
         import lammps  # noqa: F401
@@ -62,6 +64,14 @@ def import_lammps():
             break
     import lammps
 
+    try:
+        probe = lammps.lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+    except OSError as exc:
+        raise ImportError(f"the LAMMPS shared library does not load: {exc}") from exc
+    ok = probe.has_package("GRANULAR")
+    probe.close()
+    if not ok:
+        raise ImportError("this LAMMPS build lacks the GRANULAR package")
     return lammps
 
 

@@ -22,10 +22,8 @@ local damping; LAMMPS ``fix nve/sphere`` and ``fix damping/cundall``.
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import functools
-import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 

@@ -22,7 +22,6 @@ or only with overlaps beyond ``max_overlap`` of a radius) raises :class:`Packing
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -172,13 +171,21 @@ def pack(scene: Scene, phi0: float, seed: int = 0, material: GrainMaterial | Non
         if progress:
             progress(f"phi {phi:.3f}: {res.message}")
     grains = Grains(radius=jnp.asarray(radii), active=active)
-    state, res = dyn.relax(dem, state, grains, frictionless, dt, tolerance=tolerance, max_steps=max_steps)
+
+    def report(stage):
+        if progress is None:
+            return None
+        return lambda steps, ratio: progress(f"{stage}: {steps} steps, unbalanced-force ratio {ratio:.3g}")
+
+    state, res = dyn.relax(dem, state, grains, frictionless, dt, tolerance=tolerance, max_steps=max_steps,
+                           progress=report("frictionless relaxation"))
     total_steps += res.steps
     if res.outcome != dyn.RelaxOutcome.CONVERGED:
         raise PackingError(f"phi0 = {phi0}: the frictionless packing did not settle ({res.message})")
     mat = material.as_arrays()
     state = state.replace(velocity=jnp.zeros_like(state.velocity), spin=jnp.zeros_like(state.spin))
-    state, res_f = dyn.relax(dem, state, grains, mat, dt, tolerance=tolerance, max_steps=max_steps)
+    state, res_f = dyn.relax(dem, state, grains, mat, dt, tolerance=tolerance, max_steps=max_steps,
+                             progress=report("frictional relaxation"))
     total_steps += res_f.steps
     if res_f.outcome != dyn.RelaxOutcome.CONVERGED:
         raise PackingError(f"phi0 = {phi0}: the frictional packing did not settle ({res_f.message})")

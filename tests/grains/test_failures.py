@@ -1,7 +1,6 @@
 """Failure handling: a time step past the critical one, and non-finite states."""
 
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
 from jwet.grains import dynamics as dyn

@@ -13,7 +13,6 @@
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
 from jwet.grains import dynamics as dyn

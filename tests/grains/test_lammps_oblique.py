@@ -13,7 +13,6 @@ of Mindlin's law would move the spins. Positions are compared relative to the tr
 import json
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

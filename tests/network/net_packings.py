@@ -1,6 +1,6 @@
 """Test packings for the network layer: random polydisperse disks in the annulus.
 
-Independent of jwet.grains (no DEM): random sequential addition of shrunk disks, then
+No DEM (fast): the grain law and random sequential addition of jwet.grains.packing of shrunk disks, then
 growth in stages to the target φ with geometric overlap removal (each overlapping pair,
 and each grain pressed into a wall, is pushed apart along the line of centres; Jacobi
 sweeps). Loose targets end without overlaps; near random close packing (φ ≈ 0.84) the
@@ -15,54 +15,20 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
+from jwet.grains import packing
+
 
 def draw_radii(scene, phi, rng, *, equal=False):
-    """N radii from the scene's truncated normal law, rescaled so Σ π R² = φ A_cell exactly."""
-    n = scene.grain_count(phi)
-    if equal:
-        d = np.full(n, scene.mean_diameter)
-    else:
-        d = np.empty(0)
-        while d.size < n:
-            x = rng.normal(1.0, scene.diameter_cv, 2 * n)
-            x = x[np.abs(x - 1.0) <= scene.diameter_truncation * scene.diameter_cv]
-            d = np.concatenate([d, x * scene.mean_diameter])
-        d = d[:n]
-    r = 0.5 * d
+    """N radii from the scene's law (jwet.grains.packing.draw_radii), or all equal, at φ exactly."""
+    if not equal:
+        return packing.draw_radii(scene, phi, rng)
+    r = np.full(scene.grain_count(phi), 0.5 * scene.mean_diameter)
     return r * math.sqrt(phi * scene.cell_area / (math.pi * (r * r).sum()))
 
 
-def rsa(radii, r_in, r_out, rng, max_tries=20000):
+def rsa(radii, r_in, r_out, rng):
     """Random sequential addition in r_in < |x| < r_out, largest first (no overlaps)."""
-    order = np.argsort(-radii)
-    pos = np.zeros((len(radii), 2))
-    cell = 2.0 * radii.max()
-    grid: dict = {}
-    for i in order:
-        r = radii[i]
-        for _ in range(max_tries):
-            rho = math.sqrt(rng.uniform((r_in + r) ** 2, (r_out - r) ** 2))
-            ang = rng.uniform(0, 2 * math.pi)
-            x = np.array([rho * math.cos(ang), rho * math.sin(ang)])
-            key = (int(x[0] // cell), int(x[1] // cell))
-            ok = True
-            for dx in (-1, 0, 1):
-                for dy in (-1, 0, 1):
-                    for j in grid.get((key[0] + dx, key[1] + dy), ()):
-                        if ((pos[j] - x) ** 2).sum() < (radii[j] + r) ** 2:
-                            ok = False
-                            break
-                    if not ok:
-                        break
-                if not ok:
-                    break
-            if ok:
-                pos[i] = x
-                grid.setdefault(key, []).append(i)
-                break
-        else:
-            raise RuntimeError("RSA could not place a grain; lower the start fraction")
-    return pos
+    return packing.random_sequential_addition(radii, r_in, r_out, rng)
 
 
 def relax(pos, radii, r_in, r_out, *, iters=2000, tol=1e-4, factor=0.6):

@@ -27,14 +27,15 @@ Run from the repository root (needs the ``peers`` extra)::
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import math
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+from peers.lammps_dem import import_lammps  # noqa: E402  (one loader for both LAMMPS scripts)
 
 OUT_PATH = Path(__file__).resolve().parents[1] / "data" / "lammps_oblique_impact.json"
 
@@ -97,39 +98,6 @@ DESCRIPTION = (
 
 # ---------------------------------------------------------------------------------------------
 # LAMMPS import
-
-
-def import_lammps():
-    """Import the ``lammps`` Python module, preloading the MPI library shipped in the environment.
-
-    The PyPI wheel ``lammps[mpi]`` links against ``libmpi.so.12``, which lives in ``<prefix>/lib`` of
-    the virtual environment; without ``LD_LIBRARY_PATH`` pointing there the import fails with an
-    OSError. Preloading the library with RTLD_GLOBAL has the same effect. Raises ImportError when
-    LAMMPS is not usable.
-    """
-    try:
-        import lammps  # noqa: F401
-    except ImportError as exc:
-        raise ImportError(f"lammps is not installed: {exc}") from exc
-    for lib in ("libmpi.so.12", "libmpi.so"):
-        path = os.path.join(sys.prefix, "lib", lib)
-        if os.path.exists(path):
-            try:
-                ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
-            except OSError:
-                pass
-            break
-    import lammps
-
-    try:
-        probe = lammps.lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
-    except OSError as exc:
-        raise ImportError(f"the LAMMPS shared library does not load: {exc}") from exc
-    ok = probe.has_package("GRANULAR")
-    probe.close()
-    if not ok:
-        raise ImportError("this LAMMPS build lacks the GRANULAR package")
-    return lammps
 
 
 def lammps_versions(lammps_module) -> dict:
