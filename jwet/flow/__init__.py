@@ -1,5 +1,8 @@
-"""Two-phase flow: the moving-capacitor pore-network model (MODEL_NOTES §4–5).
+"""Two-phase flow on the pore network (MODEL_NOTES §4–5).
 
-Among its modules, :mod:`jwet.flow.capillary` holds the capillary thresholds of the
-Cieplak–Robbins events (burst, touch, overlap) and the pressure laws of a meniscus.
+* :mod:`.capillary`  Cieplak–Robbins thresholds (burst, touch, overlap), meniscus pressures;
+* :mod:`.pressure`   the pressure solve of the resistor–battery circuit (PCG, masks, errors);
+* :mod:`.trapping`   connected components and trapping of defending clusters.
+
+The event-driven moving-capacitor dynamics that uses them is the next piece (issue 4).
 """

@@ -176,8 +176,9 @@ def _stability_number(pairs, walls, grains: Grains, material: GrainMaterial, idx
     w2 = jnp.maximum(pairs["stiffness_n"] * inv_n_pair, pairs["stiffness_t"] * inv_t_pair)
     w2_wall = jnp.maximum(walls["stiffness_n"] * inv_m[:, None],
                           walls["stiffness_t"] * (inv_m + inv_rot)[:, None])
-    w2max = jnp.maximum(jnp.max(jnp.where(pairs["in_contact"], w2, 0.0)),
-                        jnp.max(jnp.where(walls["in_contact"], w2_wall, 0.0)))
+    # initial=0 keeps a list of zero capacity (no neighbours anywhere) legal
+    w2max = jnp.maximum(jnp.max(jnp.where(pairs["in_contact"], w2, 0.0), initial=0.0),
+                        jnp.max(jnp.where(walls["in_contact"], w2_wall, 0.0), initial=0.0))
     return jnp.sqrt(w2max) * dt
 
 

@@ -1,0 +1,173 @@
+"""Connected components of the padded pore graph, and trapping of the defending fluid.
+
+MODEL_NOTES §4–5: a defending cluster cut off from the outlet cannot be displaced. After
+each change of pore state, the *defending graph* — defending and front pores, plus the
+outlet node, joined by the throats that carry defending fluid — is split into connected
+components; its pores outside the outlet's component are trapped (their front pores
+freeze and their nodes leave the pressure solve, :mod:`jwet.flow.pressure`).
+
+Node numbering is the network's (:mod:`jwet.flow.pressure`, ``CircuitSpec``): pores
+``0 … P−1``, the inlet node ``P``, the outlet node ``P+1``. Throats are padded (T, 2)
+arrays of node ids with a mask; a padded throat may join any two nodes (the network pads
+with outlet–outlet self-loops).
+
+Components are found by min-label propagation with pointer jumping, in a
+``lax.while_loop``: every node starts with its own id as label; each sweep sets a node's
+label to the smallest label among itself and its neighbours, then shortcuts
+``label ← label[label]``. A label is always the id of a node of the same component, and
+decreases monotonically, so the fixed point gives every component the smallest node id
+it contains. Jittable and vmappable (integer outputs; nothing to differentiate).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+#: Pore states of the two-phase dynamics (small ints, int8 or int32 arrays).
+DEFENDING = 0   #: full of defending fluid
+FRONT = 1       #: holds a meniscus fed from an invaded neighbour (partly invaded)
+INVADED = 2     #: full of invading fluid
+TRAPPED = 3     #: defending fluid cut off from the outlet (frozen)
+
+STATE_NAMES = {DEFENDING: "defending", FRONT: "front", INVADED: "invaded", TRAPPED: "trapped"}
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Components:
+    """Connected components of a masked graph.
+
+    Attributes:
+      labels: (n,) int32, the smallest node id of each node's component; −1 on masked nodes.
+      n_components: () int32, the number of components among the unmasked nodes
+        (an unmasked node without active throats is a component of its own).
+      iterations: () int32, the propagation sweeps used.
+      converged: () bool, the fixed point was reached within the sweep cap.
+    """
+
+    labels: jax.Array
+    n_components: jax.Array
+    iterations: jax.Array
+    converged: jax.Array
+
+
+def _edge_mask(conns, n_nodes, throat_mask, node_mask):
+    """Active throats: masked in, both ends valid node ids and unmasked nodes."""
+    a, b = conns[:, 0], conns[:, 1]
+    ok = (a >= 0) & (a < n_nodes) & (b >= 0) & (b < n_nodes)
+    if throat_mask is not None:
+        ok = ok & throat_mask
+    if node_mask is not None:
+        ac, bc = jnp.clip(a, 0, n_nodes - 1), jnp.clip(b, 0, n_nodes - 1)
+        ok = ok & node_mask[ac] & node_mask[bc]
+    return ok
+
+
+def connected_components(conns, n_nodes: int, *, throat_mask=None, node_mask=None, max_iter=None) -> Components:
+    """Connected components of the graph (``n_nodes`` nodes, throats ``conns``) restricted to the masks.
+
+    Args:
+      conns: (T, 2) int node ids (out-of-range ids make a throat inactive).
+      n_nodes: static node count.
+      throat_mask: (T,) bool, or None (all throats).
+      node_mask: (n,) bool, or None (all nodes); a masked node gets label −1 and its throats
+        are ignored.
+      max_iter: sweep cap (static; default ``n_nodes``, enough for any graph).
+    Returns:
+      :class:`Components`.
+    """
+    conns = jnp.asarray(conns)
+    n = int(n_nodes)
+    cap = n if max_iter is None else int(max_iter)
+    edge = _edge_mask(conns, n, throat_mask, node_mask)
+    sentinel = jnp.int32(n)                      # larger than every node id
+    a = jnp.where(edge, conns[:, 0], n).astype(jnp.int32)   # inactive throats scatter into a dump slot
+    b = jnp.where(edge, conns[:, 1], n).astype(jnp.int32)
+    nodes = jnp.arange(n, dtype=jnp.int32)
+    alive = jnp.ones(n, bool) if node_mask is None else jnp.asarray(node_mask, bool)
+    lab0 = jnp.where(alive, nodes, sentinel)
+
+    def sweep(lab):
+        ext = jnp.concatenate([lab, sentinel[None]])          # label of the dump slot: sentinel
+        la, lb = ext[a], ext[b]
+        m = jnp.minimum(la, lb)
+        new = jnp.minimum(lab, jax.ops.segment_min(jnp.concatenate([m, m]), jnp.concatenate([a, b]),
+                                                   num_segments=n + 1)[:n])
+        new = jnp.where(alive, new, sentinel)
+        # Pointer jumping: the label is a node of the same component, whose label is no larger.
+        return jnp.where(alive, new[jnp.clip(new, 0, n - 1)], sentinel)
+
+    def cond(s):
+        _, changed, k = s
+        return changed & (k < cap)
+
+    def body(s):
+        lab, _, k = s
+        new = sweep(lab)
+        return new, jnp.any(new != lab), k + 1
+
+    lab, changed, k = jax.lax.while_loop(cond, body, (lab0, jnp.bool_(True), jnp.int32(0)))
+    labels = jnp.where(alive, lab, -1).astype(jnp.int32)
+    n_comp = jnp.sum(alive & (labels == nodes)).astype(jnp.int32)
+    return Components(labels=labels, n_components=n_comp, iterations=k, converged=~changed)
+
+
+def component_of(conns, n_nodes: int, node: int, *, throat_mask=None, node_mask=None) -> jax.Array:
+    """(n,) bool: the nodes connected to ``node`` (False everywhere if ``node`` itself is masked)."""
+    comp = connected_components(conns, n_nodes, throat_mask=throat_mask, node_mask=node_mask)
+    target = comp.labels[node]
+    return (comp.labels == target) & (target >= 0)
+
+
+def defending_throats(pore_state, conns, n_pores: int, *, throat_mask=None) -> jax.Array:
+    """(T,) bool: the throats that carry defending fluid, by the rule of MODEL_NOTES §5.
+
+    A throat carries defending fluid when both its ends are on the defending side: a
+    defending or front pore, or the outlet node (node P+1). Throats between an invaded
+    and a front pore hold a meniscus (invading fluid up to it) and are excluded, as are
+    throats to the inlet node and to trapped pores.
+    """
+    state = jnp.asarray(pore_state)
+    conns = jnp.asarray(conns)
+    n = n_pores + 2
+    side = jnp.concatenate([(state == DEFENDING) | (state == FRONT), jnp.array([False, True])])
+    a, b = conns[:, 0], conns[:, 1]
+    ok = (a >= 0) & (a < n) & (b >= 0) & (b < n) & (a != b)
+    ok = ok & side[jnp.clip(a, 0, n - 1)] & side[jnp.clip(b, 0, n - 1)]
+    return ok if throat_mask is None else ok & throat_mask
+
+
+def mark_trapped(pore_state, conns, n_pores: int, *, defending_throat=None, throat_mask=None, pore_mask=None):
+    """Mark the defending clusters that do not reach the outlet as trapped (MODEL_NOTES §5).
+
+    The defending graph has the defending and front pores and the outlet node as nodes,
+    and as edges the throats that carry defending fluid (``defending_throat``; default
+    :func:`defending_throats`, always restricted to throats whose two ends are nodes of
+    the defending graph). Every defending or front pore outside the outlet's component
+    becomes :data:`TRAPPED`; other states are unchanged (trapped stays trapped).
+
+    Args:
+      pore_state: (P,) int, the states :data:`DEFENDING`, :data:`FRONT`, :data:`INVADED`,
+        :data:`TRAPPED`.
+      conns: (T, 2) node ids (pores 0…P−1, inlet P, outlet P+1).
+      n_pores: static P.
+      defending_throat: (T,) bool, or None for the default rule.
+      throat_mask: (T,) bool, or None.
+      pore_mask: (P,) bool, or None; masked (padded) pores are left as they are.
+    Returns:
+      (P,) the new states, same dtype as ``pore_state``.
+    """
+    state = jnp.asarray(pore_state)
+    on_side = (state == DEFENDING) | (state == FRONT)
+    if pore_mask is not None:
+        on_side = on_side & pore_mask
+    node_mask = jnp.concatenate([on_side, jnp.array([False, True])])
+    edge = defending_throats(state, conns, n_pores, throat_mask=throat_mask)
+    if defending_throat is not None:
+        edge = edge & defending_throat
+    reach = component_of(conns, n_pores + 2, n_pores + 1, throat_mask=edge, node_mask=node_mask)
+    trapped = on_side & ~reach[:n_pores]
+    return jnp.where(trapped, jnp.asarray(TRAPPED, state.dtype), state)

@@ -1,0 +1,279 @@
+"""The pressure solve of the capacitor circuit (jwet.flow.pressure, MODEL_NOTES §5).
+
+Reference: scipy.sparse.linalg.spsolve (SuperLU, direct) on the nodes connected to the
+outlet, assembled independently in flow_reference.py.
+
+Tolerances. The solver stops at ‖r‖₂ ≤ rtol‖b‖₂ with rtol = 1e-12 (the default). The
+pressure error is bounded by κ·rtol, κ the condition number of the Jacobi-scaled
+Laplacian: for these networks (≤ 500 pores, conductances over two decades) κ ≲ 1e3, so
+1e-9 would be the worst case; 1e-10 relative to max|p| holds with a margin of about 1e3
+in practice (measured ~1e-13), and is what the brief asks. Mass balance is the residual
+itself: ≤ rtol‖b‖ ~ 1e-12 Q, so 1e-10 Q is a safe bound that still detects any
+mis-assembled throat (an error there is of order Q).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flow_reference import network_case, random_network, reference_solve
+
+from jwet.flow import pressure as pr
+
+P_RANDOM = 60
+SPEC_RANDOM = pr.CircuitSpec(P_RANDOM)
+Q = 1e-10  # m³/s, the order of the paper's injection rate
+
+
+def solve_random(conns, g, mask, *, inlet_rate=Q, sources=None, jumps=None, node_mask=None, initial_guess=None,
+                 fill_pressure=0.0, aggregates=None, options=pr.SolverOptions()):
+    """solve_pressure on a random circuit, every optional array filled in (one jit signature)."""
+    n, t = SPEC_RANDOM.n_nodes, len(g)
+    fill = lambda x, shape, dtype=float: jnp.zeros(shape, dtype) if x is None else jnp.asarray(x, dtype)  # noqa: E731
+    return pr.solve_pressure(jnp.asarray(conns), jnp.asarray(g), SPEC_RANDOM, throat_mask=jnp.asarray(mask),
+                             node_mask=jnp.ones(n, bool) if node_mask is None else jnp.asarray(node_mask),
+                             sources=fill(sources, n), jumps=fill(jumps, t), initial_guess=fill(initial_guess, n),
+                             inlet_rate=jnp.asarray(inlet_rate, float), fill_pressure=jnp.asarray(fill_pressure, float),
+                             aggregates=aggregates, options=options)
+
+
+def net_flux_out(sol, conns, n):
+    """Σ of throat fluxes leaving each node (numpy)."""
+    q = np.asarray(sol.throat_flux)
+    out = np.zeros(n)
+    np.add.at(out, conns[:, 0], q)
+    np.add.at(out, conns[:, 1], -q)
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_random_networks_match_spsolve(seed):
+    # Random padded circuits with garbage on masked lanes, isolated pieces, sources on
+    # some pores and jumps on some throats: pressures match spsolve to 1e-10 of max|p|,
+    # unsolved nodes are exactly the ones scipy finds cut off from the outlet.
+    conns, g, mask = random_network(seed)
+    rng = np.random.default_rng(100 + seed)
+    n = SPEC_RANDOM.n_nodes
+    ref0, free = reference_solve(conns, g, mask, P_RANDOM, np.eye(n)[P_RANDOM] * Q)
+    src = np.where(free & (rng.random(n) < 0.2), rng.normal(0, Q / 3, n), 0.0)
+    src[P_RANDOM + 1] = 0.0
+    src[P_RANDOM] = 0.0
+    jumps = np.where(rng.random(len(g)) < 0.3, rng.normal(0, 40.0, len(g)), 0.0)
+    s_ref = src.copy()
+    s_ref[P_RANDOM] += Q
+    ref, free = reference_solve(conns, g, mask, P_RANDOM, s_ref, jumps=jumps)
+    sol = solve_random(conns, g, mask, sources=jnp.asarray(src), inlet_rate=Q, jumps=jnp.asarray(jumps))
+    p = np.asarray(sol.pressure)
+    np.testing.assert_array_equal(np.asarray(sol.solved), free)
+    scale = np.abs(ref[free]).max()
+    assert np.abs(p[free] - ref[free]).max() <= 1e-10 * scale
+    assert np.all(p[~free & (np.arange(n) != P_RANDOM + 1)] == 0.0)  # fill_pressure
+    assert bool(sol.converged) and int(sol.error) == (0 if free[P_RANDOM] else pr.ERR_INLET_DISCONNECTED)
+    # Mass balance, Eq. (2), at every solved node from the returned fluxes.
+    bal = net_flux_out(sol, conns, n) - s_ref
+    assert np.abs(bal[free]).max() <= 1e-10 * Q
+    assert float(sol.residual) <= 1e-10 * Q
+    assert np.all(np.asarray(sol.throat_flux)[~mask] == 0.0)
+
+
+def test_two_level_preconditioner_random():
+    # The two-level preconditioner with arbitrary aggregates (blocks of 8 node ids, some
+    # holding unsolved nodes, some empty) is still SPD: same pressures as spsolve to 1e-10,
+    # same gradient as the Jacobi solve (the preconditioner only changes the path).
+    conns, g, mask = random_network(1)
+    n = SPEC_RANDOM.n_nodes
+    src = np.eye(n)[P_RANDOM] * Q
+    ref, free = reference_solve(conns, g, mask, P_RANDOM, src)
+    agg = jnp.arange(n) // 8
+    opt = pr.SolverOptions(n_coarse=10)  # aggregates 8 and 9 (ids 64…) are empty or partial
+    sol = solve_random(conns, g, mask, aggregates=agg, options=opt)
+    assert int(sol.error) == int(solve_random(conns, g, mask).error)
+    p = np.asarray(sol.pressure)
+    assert np.abs(p[free] - ref[free]).max() <= 1e-10 * np.abs(ref[free]).max()
+
+    def pin(gg, **kw):
+        return solve_random(conns, gg, mask, **kw).pressure[P_RANDOM]
+
+    g_two = np.asarray(jax.grad(lambda gg: pin(gg, aggregates=agg, options=opt))(jnp.asarray(g)))
+    g_jac = np.asarray(jax.grad(pin)(jnp.asarray(g)))
+    assert np.abs(g_two - g_jac).max() <= 1e-9 * np.abs(g_jac).max()
+
+
+@pytest.fixture(scope="module", params=[0.68, 0.84])
+def tiny_net(request, tiny_packings):
+    from jwet.network import VISCOSITY_OIL
+
+    spec, topo, geom, g = network_case(tiny_packings[request.param], VISCOSITY_OIL)
+    assert int(topo.error) == 0 and int(geom.error) == 0
+    return request.param, spec, topo, g, geom
+
+
+def test_tiny_network_matches_spsolve_and_conserves(tiny_net):
+    # The real network of the tiny scene (oil conductances): spsolve to 1e-10, mass
+    # balance to 1e-10 Q at every pore and the inlet, and all of Q leaves at the outlet.
+    phi, spec, topo, g, geom = tiny_net
+    cs = pr.CircuitSpec.like(spec)
+    conns, mask = np.asarray(topo.throat_conns), np.asarray(topo.throat_mask)
+    node_mask = np.r_[np.asarray(topo.pore_mask), True, True]
+    src = np.zeros(cs.n_nodes)
+    src[cs.inlet_node] = Q
+    ref, free = reference_solve(conns, g, mask, cs.n_pores, src, node_mask=node_mask)
+    sol = pr.solve_pressure(topo.throat_conns, jnp.asarray(g), cs, throat_mask=topo.throat_mask,
+                            node_mask=jnp.asarray(node_mask), inlet_rate=Q)
+    assert int(sol.error) == 0 and bool(sol.converged)
+    np.testing.assert_array_equal(np.asarray(sol.solved), free)
+    p = np.asarray(sol.pressure)
+    assert np.abs(p[free] - ref[free]).max() <= 1e-10 * np.abs(ref[free]).max()
+    bal = net_flux_out(sol, conns, cs.n_nodes)
+    assert np.abs(bal[free] - src[free]).max() <= 1e-10 * Q
+    assert abs(bal[cs.outlet_node] + Q) <= 1e-10 * Q
+    # The two-level preconditioner on a 6 × 6 grid of the cell: same answer, fewer iterations.
+    coords = jnp.concatenate([geom.pore_coords, jnp.zeros((2, 2))])
+    two = pr.solve_pressure(topo.throat_conns, jnp.asarray(g), cs, throat_mask=topo.throat_mask,
+                            node_mask=jnp.asarray(node_mask), inlet_rate=Q,
+                            aggregates=pr.grid_aggregates(coords, 6, spec.outer_radius),
+                            options=pr.SolverOptions(n_coarse=36))
+    assert int(two.error) == 0 and int(two.iterations) < int(sol.iterations)
+    assert np.abs(np.asarray(two.pressure)[free] - ref[free]).max() <= 1e-10 * np.abs(ref[free]).max()
+
+
+def test_jump_loop_hand_computed():
+    # One pore joined to the outlet by two throats, one holding a battery J (oriented
+    # pore → outlet), no injection. Node balance g1(p0 − J) + g2 p0 = 0 gives
+    # p0 = g1 J/(g1 + g2) and a circulating flux q1 = −q2 = −g1 g2 J/(g1 + g2). Writing
+    # the battery throat reversed (outlet → pore, jump −J) must give the same circuit.
+    spec = pr.CircuitSpec(1)
+    g1, g2, jump = 2e-12, 3e-12, 50.0
+    p0 = g1 * jump / (g1 + g2)
+    q = g1 * g2 * jump / (g1 + g2)
+    for conns, j in (([[0, 2], [0, 2]], [jump, 0.0]), ([[2, 0], [0, 2]], [-jump, 0.0])):
+        sol = pr.solve_pressure(jnp.array(conns), jnp.array([g1, g2]), spec, jumps=jnp.array(j))
+        assert np.isclose(float(sol.pressure[0]), p0, rtol=1e-13, atol=0)
+        sign = 1.0 if conns[0][0] == 0 else -1.0
+        np.testing.assert_allclose(np.asarray(sol.throat_flux), [-sign * q, q], rtol=1e-12)
+        assert int(sol.error) == pr.ERR_INLET_DISCONNECTED  # the inlet (node 1) has no throat: reported
+        assert float(sol.pressure[1]) == 0.0
+    # Differentiable w.r.t. the jump: d p0/d J = g1/(g1 + g2).
+    dp0 = jax.grad(lambda j: pr.solve_pressure(jnp.array([[0, 2], [0, 2]]), jnp.array([g1, g2]), spec,
+                                               jumps=jnp.stack([j, 0.0])).pressure[0])(jump)
+    assert np.isclose(float(dp0), g1 / (g1 + g2), rtol=1e-12)
+    # With injection Q through inlet —g1— pore —g2, J— outlet: p0 = J + Q/g2, p_in = p0 + Q/g1.
+    sol = pr.solve_pressure(jnp.array([[1, 0], [0, 2]]), jnp.array([g1, g2]), spec, inlet_rate=Q,
+                            jumps=jnp.array([0.0, jump]))
+    np.testing.assert_allclose(np.asarray(sol.pressure), [jump + Q / g2, jump + Q / g2 + Q / g1, 0.0], rtol=1e-13)
+    assert int(sol.error) == 0
+
+
+def test_vmap_equals_sequential():
+    # vmap over two conductance sets (and rates) equals two separate solves; the batched
+    # while_loop freezes a converged member, so even the iteration counts agree.
+    conns, g, mask = random_network(1)
+    g2 = np.where(mask, g * np.random.default_rng(5).uniform(0.5, 2.0, len(g)), g)
+    gs = jnp.asarray(np.stack([g, g2]))
+    rates = jnp.array([Q, 2 * Q])
+    batched = jax.vmap(lambda gg, qq: solve_random(conns, gg, mask, inlet_rate=qq))(gs, rates)
+    for k in range(2):
+        one = solve_random(conns, gs[k], mask, inlet_rate=rates[k])
+        np.testing.assert_allclose(np.asarray(batched.pressure[k]), np.asarray(one.pressure), rtol=1e-13, atol=0)
+        assert int(batched.iterations[k]) == int(one.iterations)
+        assert int(batched.error[k]) == int(one.error)
+
+
+def test_singular_inlet_cut_off_reports_error():
+    # Cut every inlet throat: the system with the inlet is singular. The solve must report
+    # ERR_INLET_DISCONNECTED, give the inlet fill_pressure, keep every number finite, and
+    # still solve the rest (here: no source left, so all zero). A source on a pore of an
+    # isolated piece is dropped and reported.
+    conns, g, mask = random_network(0)
+    cut = mask & (conns[:, 1] == P_RANDOM)
+    sol = solve_random(conns, g, mask & ~cut, inlet_rate=Q, fill_pressure=-1.0)
+    assert int(sol.error) & pr.ERR_INLET_DISCONNECTED
+    assert float(sol.pressure[P_RANDOM]) == -1.0
+    assert np.all(np.isfinite(np.asarray(sol.pressure))) and np.all(np.isfinite(np.asarray(sol.throat_flux)))
+    assert not bool(sol.solved[P_RANDOM])
+    assert np.all(np.asarray(sol.pressure)[np.asarray(sol.solved)] == 0.0)
+    # Masking the inlet node itself is the same singular case.
+    nm = jnp.ones(SPEC_RANDOM.n_nodes, bool).at[P_RANDOM].set(False)
+    assert int(solve_random(conns, g, mask, inlet_rate=Q, node_mask=nm).error) & pr.ERR_INLET_DISCONNECTED
+    # A masked pore given a source.
+    nm = jnp.ones(SPEC_RANDOM.n_nodes, bool).at[7].set(False)
+    src = jnp.zeros(SPEC_RANDOM.n_nodes).at[7].set(Q)
+    sol = solve_random(conns, g, mask, inlet_rate=Q, node_mask=nm, sources=src)
+    assert int(sol.error) & pr.ERR_DROPPED_SOURCE
+
+
+def test_not_converged_and_warm_start():
+    # An iteration cap of 3 sets ERR_NOT_CONVERGED; a warm start from the converged
+    # solution converges in (almost) no iterations to the same pressures.
+    conns, g, mask = random_network(2)
+    sol = solve_random(conns, g, mask, inlet_rate=Q, options=pr.SolverOptions(max_iter=3))
+    assert int(sol.error) & pr.ERR_NOT_CONVERGED and not bool(sol.converged)
+    full = solve_random(conns, g, mask, inlet_rate=Q)
+    warm = solve_random(conns, g, mask, inlet_rate=Q, initial_guess=full.pressure)
+    assert int(warm.iterations) <= 2 and int(warm.error) == int(full.error)
+    scale = float(jnp.abs(full.pressure).max())
+    assert float(jnp.abs(warm.pressure - full.pressure).max()) <= 1e-10 * scale
+
+
+def test_gradient_of_inlet_pressure():
+    # d p_in / d g_t against central differences (step 1e-4 g_t: truncation ~1e-8
+    # relative, round-off ~1e-12/1e-4: rtol 1e-6), on active lanes; masked lanes (with
+    # garbage values, NaN included) get an exact zero and nothing non-finite leaks.
+    conns, g, mask = random_network(3, n_inlet=4, n_outlet=5)
+    sol0 = solve_random(conns, g, mask, inlet_rate=Q)
+    assert int(sol0.error) == 0
+
+    def pin(gg):
+        return solve_random(conns, gg, mask, inlet_rate=Q).pressure[P_RANDOM]
+
+    grad = np.asarray(jax.grad(pin)(jnp.asarray(g)))
+    assert np.all(np.isfinite(grad))
+    assert np.all(grad[~mask] == 0.0)
+    active = np.asarray(sol0.active_throats)
+    lanes = np.flatnonzero(active)[:: max(1, active.sum() // 8)]
+    for t in lanes:
+        h = 1e-4 * g[t]
+        gp, gm = g.copy(), g.copy()
+        gp[t] += h
+        gm[t] -= h
+        fd = (float(pin(jnp.asarray(gp))) - float(pin(jnp.asarray(gm)))) / (2 * h)
+        assert np.isclose(grad[t], fd, rtol=1e-6, atol=1e-9 * np.abs(grad).max())
+
+
+def test_gradient_matches_adjoint_identity(tiny_net):
+    # Single phase: p_in Q = Σ g_t Δp_t² (dissipation), and d p_in/d g_t = −Δp_t²/Q for
+    # every throat (the adjoint of a self-adjoint circuit is p/Q). Checked on the real
+    # network, to 1e-9 of the largest entry (two solves at rtol 1e-12).
+    _, spec, topo, g, _ = tiny_net
+    cs = pr.CircuitSpec.like(spec)
+
+    def pin(gg):
+        return pr.inlet_pressure(topo.throat_conns, gg, cs, Q, throat_mask=topo.throat_mask)[0]
+
+    grad = np.asarray(jax.grad(pin)(jnp.asarray(g)))
+    sol = pr.solve_pressure(topo.throat_conns, jnp.asarray(g), cs, throat_mask=topo.throat_mask, inlet_rate=Q)
+    dp = np.where(np.asarray(sol.active_throats), np.asarray(sol.throat_flux) / np.where(g > 0, g, 1.0), 0.0)
+    expect = -(dp**2) / Q
+    assert np.abs(grad - expect).max() <= 1e-9 * np.abs(expect).max()
+    assert np.isclose(float(sol.pressure[cs.inlet_node]) * Q, float((g * dp**2).sum()), rtol=1e-10)
+
+
+GAMMA, GAP, DIAMETER = 13e-3, 330e-6, 300e-6
+
+
+def test_single_phase_pressure_at_ca_half_is_capillary_sized(tiny_net):
+    # MODEL_NOTES §3: at Ca* = η Q R_out/(γ h d²) = 0.5 the viscous drop across the pack
+    # must be of order γ/d (43 Pa), between 0.1 and 100 γ/d, with the network's
+    # conductance law for the oil (η = 0.34 Pa·s). Measured (tiny scene, DEM packings of
+    # seed 7): 0.98 γ/d at φ0 = 0.68, 1.14 γ/d at φ0 = 0.84.
+    from jwet.network import VISCOSITY_OIL
+
+    phi, spec, topo, g, geom = tiny_net
+    cs = pr.CircuitSpec.like(spec)
+    rate = 0.5 * GAMMA * GAP * DIAMETER**2 / (VISCOSITY_OIL * spec.outer_radius)
+    p_in, sol = pr.inlet_pressure(topo.throat_conns, jnp.asarray(g), cs, rate, throat_mask=topo.throat_mask)
+    assert int(sol.error) == 0
+    ratio = float(p_in) / (GAMMA / DIAMETER)
+    print(f"phi0 = {phi}: single-phase inlet pressure at Ca* = 0.5: {ratio:.3f} gamma/d, "
+          f"{int(sol.iterations)} CG iterations")
+    assert 0.1 < ratio < 100.0
