@@ -8,10 +8,10 @@ then exact rescaling):
    diameter moves by ~cv/√N, a fraction of a percent).
 2. The grains, shrunk by a common factor s0 to packing fraction ``phi_start``, are placed
    by random sequential addition (no overlap, largest first) in the annulus.
-3. The radii grow back in stages of Δφ (``phi_step``); after each stage the grains
-   relax with the DEM (frictionless, Cundall damping) to a loose tolerance.
-4. At full size the grains relax frictionless to ``tolerance``, then once more with the
-   real friction; velocities are zeroed (the packing is at rest).
+3. The radii grow back in stages of Δφ (``phi_step``); after each stage the frictionless
+   grains relax by FIRE (:mod:`jwet.grains.minimize`) to a loose tolerance.
+4. At full size they relax by FIRE to ``tolerance``, then once more with the real friction
+   and Cundall damping (the quasi-static solver); velocities are zeroed (at rest).
 
 Frictionless growth reaches the dense end of the paper's range (0.84, the random close
 packing of these disks) with small overlaps; the loose end (0.68) is unjammed, few grains
@@ -32,6 +32,7 @@ import numpy as np
 
 from jwet.config import require_x64
 from jwet.grains import dynamics as dyn
+from jwet.grains.minimize import fire_relax
 from jwet.grains.state import Grains
 from jwet.params import GrainMaterial
 from jwet.scene import Scene, check_phi0
@@ -153,7 +154,7 @@ def pack(scene: Scene, phi0: float, seed: int = 0, material: GrainMaterial | Non
     pos = random_sequential_addition(s * radii, scene.inner_radius, scene.outer_radius, rng)
 
     dem = dyn.make_dem(scene.inner_radius, scene.outer_radius, n, float(radii.max()), n_parked=0)
-    frictionless = material.replace(friction=0.0).as_arrays()
+    frictionless = material.replace(friction=0.0, local_damping=0.0).as_arrays()
     active = jnp.ones(n, bool)
     grains = Grains(radius=jnp.asarray(s * radii), active=active)
     dt = dyn.default_time_step(Grains(jnp.asarray(radii), active), material)
@@ -163,8 +164,8 @@ def pack(scene: Scene, phi0: float, seed: int = 0, material: GrainMaterial | Non
     while phi < phi0:
         phi = min(phi + phi_step, phi0)
         grains = Grains(radius=jnp.asarray(math.sqrt(phi / phi0) * radii), active=active)
-        state, res = dyn.relax(dem, state, grains, frictionless, dt, tolerance=stage_tolerance,
-                               max_steps=stage_steps)
+        state, res = fire_relax(dem, state, grains, frictionless, dt, tolerance=stage_tolerance,
+                                max_steps=stage_steps)
         total_steps += res.steps
         if res.outcome == dyn.RelaxOutcome.FAILED:
             raise PackingError(f"growth to phi = {phi:.3f} failed: {res.message}")
@@ -177,8 +178,8 @@ def pack(scene: Scene, phi0: float, seed: int = 0, material: GrainMaterial | Non
             return None
         return lambda steps, ratio: progress(f"{stage}: {steps} steps, unbalanced-force ratio {ratio:.3g}")
 
-    state, res = dyn.relax(dem, state, grains, frictionless, dt, tolerance=tolerance, max_steps=max_steps,
-                           progress=report("frictionless relaxation"))
+    state, res = fire_relax(dem, state, grains, frictionless, dt, tolerance=tolerance, max_steps=max_steps,
+                            progress=report("frictionless relaxation (FIRE)"))
     total_steps += res.steps
     if res.outcome != dyn.RelaxOutcome.CONVERGED:
         raise PackingError(f"phi0 = {phi0}: the frictionless packing did not settle ({res.message})")

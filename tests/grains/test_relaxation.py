@@ -66,3 +66,32 @@ def test_relax_reports_capped_and_converged(tiny_packings):
     rest = dyn.init_state(dem, x, grains, mat)
     _, done = dyn.relax(dem, rest, grains, mat, dt, tolerance=1e-3, max_steps=10_000)
     assert done.outcome == dyn.RelaxOutcome.CONVERGED, done.message
+
+
+def test_fire_relaxes_frictionless_pack_faster_than_cundall(tiny_packings):
+    # FIRE (jwet.grains.minimize) minimises the energy of frictionless grains under a
+    # constant (conservative) load: it must reach the same force balance as Cundall-damped
+    # dynamics, in fewer steps. A frictional or damped material is refused.
+    import pytest
+
+    from jwet.grains.minimize import fire_relax
+
+    p = tiny_packings[0.84]
+    grains = p.grains()
+    dem = dyn.make_dem(p.scene.inner_radius, p.scene.outer_radius, p.n_grains, p.radii.max(), n_parked=0)
+    x = jnp.asarray(p.positions)
+    load = -2e-4 * x / jnp.linalg.norm(x, axis=1, keepdims=True)
+    smooth = GrainMaterial(friction=0.0, local_damping=0.0).as_arrays()
+    damped = GrainMaterial(friction=0.0).as_arrays()
+    dt = dyn.default_time_step(grains, smooth)
+    s_fire, r_fire = fire_relax(dem, dyn.init_state(dem, x, grains, smooth, external_force=load), grains, smooth, dt,
+                                tolerance=1e-5, max_steps=100_000, external_force=load)
+    s_cun, r_cun = dyn.relax(dem, dyn.init_state(dem, x, grains, damped, external_force=load), grains, damped, dt,
+                             tolerance=1e-5, max_steps=200_000, external_force=load)
+    assert r_fire.outcome == dyn.RelaxOutcome.CONVERGED, r_fire.message
+    assert r_cun.outcome == dyn.RelaxOutcome.CONVERGED, r_cun.message
+    assert r_fire.steps < r_cun.steps
+    force, _, _, walls = dyn.contacts_now(dem, s_fire, grains, smooth, external_force=load)
+    assert float(jnp.abs(walls["force"].sum(axis=(0, 1)) + load.sum(axis=0)).max()) < 1e-4 * float(jnp.abs(load).sum())
+    with pytest.raises(ValueError, match="frictionless"):
+        fire_relax(dem, s_fire, grains, GrainMaterial().as_arrays(), dt)
