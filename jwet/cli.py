@@ -62,7 +62,7 @@ def cmd_pack(args) -> int:
         _, _, pairs, walls = dyn.contacts_now(dem, state, grains, mat)
         z = np.asarray(contacts.contact_counts(pairs, walls))
         png = out.with_suffix(".png")
-        plot.plot_packing(p.positions, p.radii, scene, values=z, label="contacts per grain", cmap="magma",
+        plot.plot_packing(p.positions, p.radii, scene, values=z, label="contacts per grain", cmap="YlGnBu",
                           vmin=0, vmax=max(6, int(z.max())),
                           title=f"{scene.name}: phi0 = {args.phi0}, N = {p.n_grains}, Z = {z.mean():.2f}", path=png)
         print(f"  wrote {png}")
