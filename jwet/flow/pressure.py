@@ -49,6 +49,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from jwet.errors import describe_bits
 from jwet.flow.trapping import connected_components
 
 # Error bits of PressureSolution.error (int32 bit field; 0 is healthy).
@@ -69,10 +70,7 @@ ERROR_NAMES = {
 
 def describe_error(code: int) -> str:
     """Human-readable list of the bits set in a solve error code ('ok' for 0)."""
-    code = int(code)
-    if code == 0:
-        return "ok"
-    return "; ".join(name for bit, name in ERROR_NAMES.items() if code & bit)
+    return describe_bits(code, ERROR_NAMES)
 
 
 @dataclass(frozen=True)

@@ -379,12 +379,31 @@ def relax(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, 
     """
     if check_dt:
         check_time_step(dt, grains, material)
+
+    def advance(s, budget):
+        return relax_chunk(dem, s, grains, material, dt, budget, tolerance, external_force, external_torque)
+
+    state, result = drive_chunks(dem, state, advance, tolerance=tolerance, max_steps=max_steps, chunk=chunk,
+                                 progress=progress)
+    if raise_on_failure and result.outcome == RelaxOutcome.FAILED:
+        check_error(result.error, "relax")
+    return state, result
+
+
+def drive_chunks(dem: DEM, state: GrainState, advance: Callable[[GrainState, int], GrainState], *,
+                 tolerance: float, max_steps: int, chunk: int, progress=None):
+    """The host loop of every relaxation: jitted chunks, overflow recovery, outcome.
+
+    ``advance(state, budget)`` runs at most ``budget`` steps (a jitted chunk that stops at
+    convergence or an error). Between chunks an overflowed neighbour list is re-allocated
+    (history carried) and the error code is read. Returns ``(state, RelaxResult)``.
+    """
     steps_done = 0
     reallocations = 0
     while True:
         budget = min(chunk, max_steps - steps_done)
         before = int(state.step)
-        state = relax_chunk(dem, state, grains, material, dt, budget, tolerance, external_force, external_torque)
+        state = advance(state, budget)
         steps_done += int(state.step) - before
         code = int(state.error)
         if code & GrainError.NEIGHBOR_OVERFLOW:
@@ -395,10 +414,7 @@ def relax(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, 
         if progress is not None:
             progress(steps_done, ratio)
         if code:
-            result = RelaxResult(RelaxOutcome.FAILED, steps_done, ratio, code, reallocations)
-            if raise_on_failure:
-                check_error(code, "relax")
-            return state, result
+            return state, RelaxResult(RelaxOutcome.FAILED, steps_done, ratio, code, reallocations)
         if ratio < tolerance and steps_done > 0:
             return state, RelaxResult(RelaxOutcome.CONVERGED, steps_done, ratio, 0, reallocations)
         if steps_done >= max_steps:

@@ -84,25 +84,12 @@ def fire_relax(dem: dyn.DEM, state: GrainState, grains, material, dt, *, toleran
         raise ValueError("FIRE minimises the energy of frictionless, undamped grains: "
                          "pass a material with friction = 0 and local_damping = 0")
     dyn.check_time_step(dt, grains, material)
-    steps_done, reallocations = 0, 0
-    step_dt = dt
-    while True:
-        budget = min(chunk, max_steps - steps_done)
-        before = int(state.step)
-        state, step_dt = fire_chunk(dem, state, grains, material, step_dt, dt_max_factor * dt, budget, tolerance,
-                                    external_force)
-        steps_done += int(state.step) - before
-        code = int(state.error)
-        if code & dyn.GrainError.NEIGHBOR_OVERFLOW:
-            state = dyn.recover_overflow(dem, state)
-            reallocations += 1
-            code = int(state.error)
-        ratio = float(state.unbalanced_ratio)
-        if progress is not None:
-            progress(steps_done, ratio)
-        if code:
-            return state, dyn.RelaxResult(dyn.RelaxOutcome.FAILED, steps_done, ratio, code, reallocations)
-        if ratio < tolerance and steps_done > 0:
-            return state, dyn.RelaxResult(dyn.RelaxOutcome.CONVERGED, steps_done, ratio, 0, reallocations)
-        if steps_done >= max_steps:
-            return state, dyn.RelaxResult(dyn.RelaxOutcome.CAPPED, steps_done, ratio, 0, reallocations)
+    fire_dt = [dt]  # the adaptive FIRE step carries over from one chunk to the next
+
+    def advance(s, budget):
+        s, fire_dt[0] = fire_chunk(dem, s, grains, material, fire_dt[0], dt_max_factor * dt, budget, tolerance,
+                                   external_force)
+        return s
+
+    return dyn.drive_chunks(dem, state, advance, tolerance=tolerance, max_steps=max_steps, chunk=chunk,
+                            progress=progress)

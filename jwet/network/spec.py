@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from jwet.errors import describe_bits
 from jwet.scene import Scene
 
 # Error bits of Topology.error and Geometry.error (an int32 bit field; 0 is healthy).
@@ -53,10 +54,7 @@ ERROR_NAMES = {
 
 def describe_error(code: int) -> str:
     """Human-readable list of the bits set in an error code ('ok' for 0)."""
-    code = int(code)
-    if code == 0:
-        return "ok"
-    return "; ".join(name for bit, name in ERROR_NAMES.items() if code & bit)
+    return describe_bits(code, ERROR_NAMES)
 
 
 @dataclass(frozen=True)
