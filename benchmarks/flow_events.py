@@ -1,0 +1,150 @@
+"""Quasi-static invasion throughput, and agreement with OpenPNM's InvasionPercolation.
+
+Burst-only drainage (θ = 140°) on a rigid packing of the paper scene if cached
+(benchmarks/.cache/packing_paper_0.84.h5), else the 'medium' one. jwet: jwet.flow.quasistatic
+(threshold table + lax.while_loop with trapping after every invasion), timed after
+compilation; OpenPNM 3.x InvasionPercolation on the same network (jwet.network.export),
+throat entry pressures P_e = γ(κ_burst − 2cosθ/h) (touching throats 2/w_floor of the pair, inlet throats
+1/R_in: jwet's choices), without trapping and with OpenPNM's post-hoc apply_trapping.
+Agreement: the invaded set at jwet's breakthrough against OpenPNM's pores invaded up to its
+first outlet-attached pore.
+
+    python benchmarks/flow_events.py [--theta 140]
+
+Writes benchmarks/results/flow_events.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np
+
+from jwet.coupling import rigid_network
+from jwet.flow import capillary as cap
+from jwet.flow import quasistatic as qs
+from jwet.io import load_packing
+from jwet.network import (
+    bead_floor_aperture,
+    network_geometry,
+    network_spec,
+    triangulate,
+)
+from jwet.network.export import openpnm_dict
+
+HERE = Path(__file__).parent
+
+
+def openpnm_entry_pressures(d, net_pores, spec, topo, positions, radii, theta, gamma):
+    """Throat entry pressures of the exported network, from jwet's burst thresholds."""
+    from jwet.network.triangulate import vertex_arrays
+
+    pos, rad = vertex_arrays(np.asarray(positions), np.asarray(radii), spec)
+    tmask = np.asarray(topo.throat_mask)
+    tv = np.asarray(topo.throat_vertices)[tmask]
+    t_in = np.asarray(topo.throat_inlet)[tmask]
+    t_out = np.asarray(topo.throat_outlet)[tmask]
+    u, v = np.clip(tv[:, 0], 0, None), np.clip(tv[:, 1], 0, None)
+    dist = np.linalg.norm(pos[u] - pos[v], axis=1)
+    kb = np.asarray(cap.burst_curvature(dist, rad[u], rad[v], theta))
+    touching = (tv[:, 0] < spec.n_grains) & (tv[:, 1] < spec.n_grains) & (d["throat.width"] <= 0)
+    grains = (tv[:, 0] >= 0) & (tv[:, 1] >= 0) & (tv[:, 0] < spec.n_grains) & (tv[:, 1] < spec.n_grains)
+    floor = 2.0 / bead_floor_aperture(np.minimum(0.5 * (rad[u] + rad[v]), 0.5 * spec.gap), spec.gap)
+    kb = np.where(touching, floor, np.where(grains & ~t_in & ~t_out, np.minimum(kb, floor), kb))
+    kb = np.where(t_in, 1.0 / spec.inner_radius, kb)
+    kb = np.where(t_out, -1e12, kb)          # outlet boundary pores: no threshold (breakthrough)
+    return gamma * (kb - 2.0 * np.cos(np.deg2rad(theta)) / spec.gap)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--theta", type=float, default=140.0)
+    args = ap.parse_args()
+    theta, gamma = args.theta, qs.GAMMA
+    path = HERE / ".cache" / "packing_paper_0.84.h5"
+    if not path.exists():
+        path = HERE / ".cache" / "packing_medium_0.84.h5"
+    pk = load_packing(path)
+    spec = network_spec(pk.scene, len(pk.radii))
+    topo = triangulate(pk.positions, pk.radii, spec)
+    geom = network_geometry(topo, pk.positions, pk.radii, spec)
+    net = rigid_network.invasion_network(topo, geom, pk.positions, pk.radii, spec)
+    res = {"scene": pk.scene.name, "packing": path.name, "n_grains": len(pk.radii),
+           "n_pores": int(np.asarray(topo.pore_mask).sum()), "theta_deg": theta, "events": "burst",
+           "platform": platform.platform(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
+           "device": str(jax.devices()[0])}
+
+    t0 = time.perf_counter()
+    inv = qs.invade(net, theta, events="burst")
+    inv.n_invaded.block_until_ready()
+    res["jwet_first_call_s"] = time.perf_counter() - t0
+    reps = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        inv = qs.invade(net, theta + 1e-9 * len(reps), events="burst")
+        inv.n_invaded.block_until_ready()
+        reps.append(time.perf_counter() - t0)
+    n = int(inv.n_invaded)
+    res.update(jwet_run_s=min(reps), jwet_invasions=n, jwet_status=qs.STATUS_NAMES[int(inv.status)],
+               jwet_trapped=int(inv.n_trapped), jwet_invasions_per_s=n / min(reps),
+               jwet_applied_pressure_gamma_over_d=float(inv.applied_pressure[n - 1])
+               / (gamma / pk.scene.mean_diameter))
+    t0 = time.perf_counter()
+    qs.threshold_table(net, theta, "burst").kappa.block_until_ready()
+    res["jwet_table_s"] = time.perf_counter() - t0
+    jwet_set = set(np.asarray(inv.order[:n]).tolist())
+
+    try:
+        import openpnm as op
+    except ImportError:  # pragma: no cover
+        res["openpnm"] = "not installed"
+    else:
+        d = openpnm_dict(topo, geom, spec)
+        pores = np.flatnonzero(np.asarray(topo.pore_mask))
+        n_int = len(pores)
+        pe = openpnm_entry_pressures(d, pores, spec, topo, pk.positions, pk.radii, theta, gamma)
+        pn = op.network.Network(conns=d["throat.conns"], coords=d["pore.coords"])
+        phase = op.phase.Phase(network=pn)
+        phase["throat.entry_pressure"] = pe
+        is_out = np.asarray(topo.pore_outlet)[pores]
+        state = np.asarray(inv.state)
+        res["openpnm_version"] = op.__version__
+        for trap in (False, True):
+            t0 = time.perf_counter()
+            ip = op.algorithms.InvasionPercolation(network=pn, phase=phase)
+            ip.set_inlet_BC(pores=np.flatnonzero(d["pore.inlet"]))
+            ip.run()
+            if trap:   # OpenPNM's trapping is post hoc, over the whole invasion
+                ip.set_outlet_BC(pores=np.flatnonzero(d["pore.outlet"]))
+                ip.apply_trapping()
+            t_run = time.perf_counter() - t0
+            seq = np.asarray(ip["pore.invasion_sequence"], float)[:n_int]
+            seq = np.where(np.isfinite(seq) & (seq >= 0), seq, np.inf)
+            bt = np.min(seq[is_out])           # the first internal pore attached to the outlet
+            op_set = set(pores[seq <= bt].tolist())
+            only_op = np.array(sorted(op_set - jwet_set), int)
+            res[f"openpnm_{'trapping' if trap else 'no_trapping'}"] = {
+                "run_s": t_run, "invaded_at_breakthrough": len(op_set),
+                "common": len(op_set & jwet_set), "only_jwet": len(jwet_set - op_set),
+                "only_openpnm": len(only_op),
+                "only_openpnm_trapped_in_jwet": int(np.sum(state[only_op] == 3)),
+                "jaccard": len(op_set & jwet_set) / max(1, len(op_set | jwet_set)),
+                "same_breakthrough_pore": bool(pores[np.argmin(np.where(is_out, seq, np.inf))]
+                                               == int(inv.order[n - 1])),
+            }
+    out = HERE / "results" / "flow_events.json"
+    out.write_text(json.dumps(res, indent=2))
+    print(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

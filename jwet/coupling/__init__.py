@@ -1,0 +1,1 @@
+"""The one place where grains, network and flow meet."""

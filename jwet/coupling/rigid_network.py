@@ -1,0 +1,76 @@
+"""Where the pore network meets the flow on a rigid pack: per-pore invasion arrays.
+
+``jwet.network`` and ``jwet.flow`` do not import each other (docs/model.md); this module
+gathers what the quasi-static invasion of :mod:`jwet.flow.quasistatic` needs from a
+triangulated network (each pore's three grains and neighbours, touching throats, floor
+apertures) and offers the one-call run on a packing.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from jwet.flow.quasistatic import GAMMA, Invasion, InvasionNetwork, invade
+from jwet.network import (
+    bead_floor_aperture,
+    grain_ids,
+    network_geometry,
+    network_spec,
+    triangulate,
+)
+from jwet.network.triangulate import vertex_arrays
+
+
+def invasion_network(topology, geometry, positions, radii, spec, *, floor_width=None) -> InvasionNetwork:
+    """Gather an :class:`InvasionNetwork` from jwet.network's topology and geometry (host side).
+
+    ``closed`` comes from ``geometry.throat_width`` ≤ 0 on pore–pore throats between two
+    grains. ``floor_width``: None (default) for the bead floor aperture of each pair,
+    :func:`jwet.network.bead_floor_aperture` at the mean radius of its two grains; a float
+    for one width everywhere; 0 seals touching throats.
+    """
+
+    pos, rad = vertex_arrays(np.asarray(positions), np.asarray(radii), spec)
+    pv = np.asarray(topology.pore_vertices)
+    nb = np.asarray(topology.pore_neighbors)
+    conns = np.asarray(topology.throat_conns)
+    tv = np.asarray(topology.throat_vertices)
+    tmask = np.asarray(topology.throat_mask)
+    width = np.asarray(geometry.throat_width)
+    p = spec.max_pores
+    closed = np.zeros((p, 3), bool)
+    pp = tmask & (conns[:, 0] < p) & (conns[:, 1] < p) & (tv[:, 0] >= 0)
+    grains = pp & (tv[:, 0] < spec.n_grains) & (tv[:, 1] < spec.n_grains)
+    for t in np.flatnonzero(grains & (width <= 0.0)):
+        for a in conns[t]:
+            m = np.flatnonzero((pv[a] != tv[t, 0]) & (pv[a] != tv[t, 1]))
+            closed[a, m[0]] = True
+    rp = rad[pv]
+    r_mean = 0.5 * (rp[:, [1, 2, 0]] + rp[:, [2, 0, 1]])            # the two grains of throat m
+    if floor_width is None:
+        # Eq. (2) of conductance.py holds for 2R ≤ h (and turns negative for R > 0.53 h):
+        # the largest beads of the size distribution (R up to 1.25 R̄ > h/2) are clipped to h/2.
+        wf = bead_floor_aperture(np.minimum(r_mean, 0.5 * float(spec.gap)), float(spec.gap))
+    else:
+        wf = np.full((p, 3), float(floor_width))
+    vg = grain_ids(pv, spec) >= 0
+    wf = np.where(vg[:, [1, 2, 0]] & vg[:, [2, 0, 1]] & (nb >= 0), wf, 0.0)   # grain–grain throats
+    return InvasionNetwork(
+        centres=jnp.asarray(pos[pv]), radii=jnp.asarray(rp), neighbors=jnp.asarray(nb),
+        closed=jnp.asarray(closed), floor_width=jnp.asarray(wf),
+        pore_mask=jnp.asarray(topology.pore_mask),
+        pore_inlet=jnp.asarray(topology.pore_inlet), pore_outlet=jnp.asarray(topology.pore_outlet),
+        throat_conns=jnp.asarray(conns), throat_mask=jnp.asarray(tmask),
+        inner_radius=jnp.asarray(float(spec.inner_radius)), gap=jnp.asarray(float(spec.gap)))
+
+
+def quasistatic_invasion(positions, radii, scene, theta_deg, *, events="all", gamma=GAMMA,
+                         floor_width=None) -> tuple[Invasion, InvasionNetwork]:
+    """Triangulate a rigid packing and run :func:`invade` (convenience, host side)."""
+
+    spec = network_spec(scene, len(radii))
+    topo = triangulate(positions, radii, spec)
+    geom = network_geometry(topo, positions, radii, spec)
+    net = invasion_network(topo, geom, positions, radii, spec, floor_width=floor_width)
+    return invade(net, theta_deg, events=events, gamma=gamma), net
