@@ -56,24 +56,29 @@ def pad_packings(packings, capacity_multiplier: float = 1.5):
     return dem, jnp.asarray(np.stack(pos)), grains
 
 
-def shared_neighbors(dem: dyn.DEM, positions, min_capacity: int = 0):
-    """A neighbour list of one capacity (at least ``min_capacity``), rebuilt for every member.
+def widest_template(dem: dyn.DEM, positions, min_capacity: int = 0):
+    """A neighbour list whose capacity fits every member (at least ``min_capacity``).
 
-    Allocated on the host from the member that needs the widest rows; stacked on axis 0.
+    Allocated on the host from the member that needs the widest rows.
     """
     lists = [nb.allocate(dem.neighbor_fn, x, dem.neighbor) for x in positions]
     widest = max(lists, key=lambda lst: lst.idx.shape[1])
     if widest.idx.shape[1] < min_capacity:
         widest = nb.allocate(dem.neighbor_fn, positions[lists.index(widest)], dem.neighbor,
                              extra_capacity=min_capacity - widest.idx.shape[1])
-    rebuild = jax.vmap(lambda x: nb.force_rebuild(widest, x, dem.neighbor))
+    return widest
+
+
+def shared_neighbors(dem: dyn.DEM, positions, min_capacity: int = 0):
+    """:func:`widest_template` rebuilt for every member, stacked on axis 0."""
+    template = widest_template(dem, positions, min_capacity)
+    rebuild = jax.vmap(lambda x: nb.force_rebuild(template, x, dem.neighbor))
     return rebuild(jnp.asarray(positions))
 
 
 def init_batch(dem: dyn.DEM, positions, grains: Grains, materials, external_force=None) -> GrainState:
     """Stacked states at rest for every member, sharing one neighbour capacity (host)."""
-    lists = shared_neighbors(dem, positions)
-    template = jax.tree.map(lambda a: a[0], lists)
+    template = widest_template(dem, positions)
     states = []
     for b in range(positions.shape[0]):
         g = jax.tree.map(lambda a: a[b], grains)

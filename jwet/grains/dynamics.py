@@ -163,12 +163,10 @@ def cundall_damping(force, velocity, alpha):
     return force - alpha * jnp.abs(force) * jnp.sign(velocity)
 
 
-def _stability_number(pairs, walls, grains: Grains, material: GrainMaterial, idx, dt):
+def _stability_number(pairs, walls, grains: Grains, m, inertia, idx, dt):
     """max ω Δt over all contacts, normal and tangential (with rotation), ω² = k / m_eff."""
     n = grains.radius.shape[0]
     j = jnp.minimum(idx, n - 1)
-    m = bead_mass(grains.radius, material.density)
-    inertia = bead_inertia(grains.radius, material.density)
     inv_m = 1.0 / m
     inv_rot = grains.radius**2 / inertia
     inv_n_pair = inv_m[:, None] + inv_m[j]
@@ -182,11 +180,11 @@ def _stability_number(pairs, walls, grains: Grains, material: GrainMaterial, idx
     return jnp.sqrt(w2max) * dt
 
 
-def _error_bits(position, velocity, force, pairs, walls, grains, material, idx, dt):
+def _error_bits(position, velocity, force, pairs, walls, grains, m, inertia, idx, dt):
     finite = (jnp.all(jnp.isfinite(position)) & jnp.all(jnp.isfinite(velocity))
               & jnp.all(jnp.isfinite(force)))
     err = jnp.where(finite, 0, int(GrainError.NONFINITE))
-    unstable = _stability_number(pairs, walls, grains, material, idx, dt) > 2.0
+    unstable = _stability_number(pairs, walls, grains, m, inertia, idx, dt) > 2.0
     err = err | jnp.where(unstable, int(GrainError.UNSTABLE_TIMESTEP), 0)
     n = grains.radius.shape[0]
     rmin_pair = jnp.minimum(grains.radius[:, None], grains.radius[jnp.minimum(idx, n - 1)])
@@ -268,7 +266,7 @@ def finish(dem: DEM, state: GrainState, drifted, neighbors, grains: Grains, mate
     velocity = jnp.where(active[:, None], v_half + half * force_d / m[:, None], 0.0)
     spin = jnp.where(active, w_half + half * torque_d / inertia, 0.0)
 
-    err = _error_bits(position, velocity, force, pairs, walls, grains, material, neighbors.idx, dt)
+    err = _error_bits(position, velocity, force, pairs, walls, grains, m, inertia, neighbors.idx, dt)
     new = GrainState(
         position=position, velocity=velocity, spin=spin, angle=angle, force=force_d, torque=torque_d,
         pair_history=pairs["history"], wall_history=walls["history"], neighbors=neighbors,

@@ -21,7 +21,6 @@ grain counts shares one capacity.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import jax
@@ -160,8 +159,3 @@ def reallocate(neighbor_fn, old_neighbors, old_history, position, config: Neighb
 def suggested_skin(mean_diameter: float) -> float:
     """Default skin: a tenth of the mean diameter (rebuilds every ~skin/(2 v Δt) steps)."""
     return 0.1 * mean_diameter
-
-
-def padded_count(n: int, multiple: int = 1) -> int:
-    """Round a grain count up to a multiple (batches share one padded size)."""
-    return int(math.ceil(n / multiple) * multiple)

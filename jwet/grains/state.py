@@ -16,6 +16,8 @@ import jax
 import numpy as np
 from jax_md import partition
 
+from jwet.errors import describe_bits
+
 
 class GrainError(enum.IntFlag):
     """Bits of ``GrainState.error``; the host checks them between jitted chunks."""
@@ -34,16 +36,15 @@ class GrainError(enum.IntFlag):
 
     @staticmethod
     def describe(code: int) -> str:
-        code = int(code)
-        if code == 0:
-            return "no error"
-        msgs = {
-            GrainError.NEIGHBOR_OVERFLOW: "neighbour list overflow (re-allocate the list)",
-            GrainError.NONFINITE: "non-finite positions, velocities or forces",
-            GrainError.UNSTABLE_TIMESTEP: "time step beyond the stability limit of the stiffest contact (ω Δt > 2)",
-            GrainError.EXCESSIVE_OVERLAP: "an overlap exceeds half a grain radius",
-        }
-        return "; ".join(m for bit, m in msgs.items() if code & bit)
+        return "no error" if int(code) == 0 else describe_bits(code, _GRAIN_ERROR_NAMES)
+
+
+_GRAIN_ERROR_NAMES = {
+    GrainError.NEIGHBOR_OVERFLOW: "neighbour list overflow (re-allocate the list)",
+    GrainError.NONFINITE: "non-finite positions, velocities or forces",
+    GrainError.UNSTABLE_TIMESTEP: "time step beyond the stability limit of the stiffest contact (ω Δt > 2)",
+    GrainError.EXCESSIVE_OVERLAP: "an overlap exceeds half a grain radius",
+}
 
 
 @jax.tree_util.register_dataclass
@@ -59,10 +60,6 @@ class Grains:
 
     radius: jax.Array
     active: jax.Array
-
-    @property
-    def n(self) -> int:
-        return self.radius.shape[-1]
 
 
 def bead_mass(radius, density):
