@@ -11,12 +11,15 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from jwet.flow.capillary import inscribed_radius
+from jwet.flow.interface import FlowNetwork
 from jwet.flow.quasistatic import GAMMA, Invasion, InvasionNetwork, invade
 from jwet.network import (
     bead_floor_aperture,
     grain_ids,
     network_geometry,
     network_spec,
+    throat_conductance,
     triangulate,
 )
 from jwet.network.triangulate import vertex_arrays
@@ -74,3 +77,23 @@ def quasistatic_invasion(positions, radii, scene, theta_deg, *, events="all", ga
     geom = network_geometry(topo, positions, radii, spec)
     net = invasion_network(topo, geom, positions, radii, spec, floor_width=floor_width)
     return invade(net, theta_deg, events=events, gamma=gamma), net
+
+
+def flow_network(topology, geometry, positions, radii, spec, *, floor_width=None) -> FlowNetwork:
+    """Gather the :class:`~jwet.flow.interface.FlowNetwork` of the moving-capacitor dynamics
+    (host side): the invasion arrays, throat transmissivities k = g η (the conductance law
+    of :mod:`jwet.network.conductance` at η = 1), pore volumes, centres and inscribed radii."""
+    inv = invasion_network(topology, geometry, positions, radii, spec, floor_width=floor_width)
+    k = throat_conductance(topology, geometry, spec, 1.0)
+    r_ins = inscribed_radius(inv.centres, inv.radii)
+    return FlowNetwork(invasion=inv, transmissivity=jnp.asarray(k), pore_volume=jnp.asarray(geometry.pore_volume),
+                       pore_coords=jnp.asarray(geometry.pore_coords),
+                       inscribed_radius=jnp.where(inv.pore_mask, r_ins, 0.0))
+
+
+def rigid_flow_network(positions, radii, scene, *, floor_width=None):
+    """Triangulate a rigid packing and gather its :class:`FlowNetwork` (host side)."""
+    spec = network_spec(scene, len(radii))
+    topo = triangulate(positions, radii, spec)
+    geom = network_geometry(topo, positions, radii, spec)
+    return flow_network(topo, geom, positions, radii, spec, floor_width=floor_width), (spec, topo, geom)

@@ -1,0 +1,752 @@
+"""The moving-capacitor dynamics of the fluid–fluid interface on a pore network.
+
+Primkulov, Pahlavan, Fu, Zhao, MacMinn & Juanes, J. Fluid Mech. 875 R4 (2019); MODEL_NOTES
+§5; the choices are tabulated in docs/model.md §7 and explained in docs/interface.md.
+
+Pores are DEFENDING, FRONT, INVADED or TRAPPED (:mod:`jwet.flow.trapping`). A front pore f
+holds invading volume v_f, 0 ≤ v_f ≤ V_f, behind the menisci in its throats to invaded
+neighbours (or the port). Its menisci share one pressure jump, the capacitor law
+
+    charging (0 ≤ v < v_c):   Δp_f(v) = P_0 + v / C_f,   C_f = v_c,f / (P_e,f − P_0)      (1)
+    filling  (v_c ≤ v < V):   Δp_f    = P_fill,f = min(P_b,f, P_e,f)                       (2)
+
+with P_0 = −2γ cos θ / h (a flat in-plane arc), P_e,f = γ(κ_f − 2 cos θ / h) the entry
+pressure of the pore's lowest event (burst, touch, overlap, :mod:`jwet.flow.capillary`),
+v_c,f = h × the area between the threshold arcs and their chords, clipped to
+[``min_capacitor_fraction``, ``max_capacitor_fraction``] × V_f, and
+P_b = −γ cos θ (1/r_ins + 2/h) the body pressure of the pore (r_ins its inscribed radius).
+Reaching v_c is the event (the Haines jump: Δp falls from P_e to P_fill); reaching V_f
+invades the pore, whose defending neighbours become front pores with v = 0. A pore with
+P_e ≤ P_0 (no positive critical curvature, strong imbibition) fills at P_fill from v = 0.
+A pore that recedes to v = 0 is pinned (no flux through its menisci) until its drive turns
+positive: v ≥ 0 as a complementarity condition.
+
+Circuit (:mod:`jwet.flow.pressure`). Throats are resistors g = k/η with k the throat's
+transmissivity (:func:`jwet.network.throat_conductance` at η = 1) and η the viscosity of
+the fluid it holds: η_inv between invading nodes (invaded pores and the port), η_def
+between defending-side nodes (front, defending, the rim), and (η_inv + η_def)/2 in a
+throat holding a meniscus (the two fluids in series, half the length each). Each charging
+pore gets a meniscus node m_f: its meniscus throats end at m_f, and m_f joins f through
+the backward-Euler capacitor, a conductance C_f/Δt with the jump P_0 + v_f^n/C_f, so that
+
+    v_f^{n+1} = v_f^n + Δt q_f,   p_m − p_f = P_0 + v_f^{n+1}/C_f                          (3)
+
+exactly, and one SPD solve per step gives every pressure (stable at any Δt; an explicit
+capacitor, the jump P_0 + v^n/C on the meniscus throats, needs Δt < C/G). A filling pore's
+meniscus throats carry the jump P_fill and end at f. Trapped pores leave the solve.
+
+Time stepping. Each step goes to the next breakpoint: the earliest unpinned front pore to
+reach its target (v_c while charging, V_f while filling, 0 while receding), found as the
+root in Δt of f(Δt) = max_f r_f(Δt), r_f = (v_f(Δt) − target_f)/V_f, by extrapolation
+from the current fluxes until bracketed, then the Illinois variant of regula falsi; the
+step is accepted when −``event_tol`` ≤ f ≤ 0 and every pore with r_f ≥ −``event_tol``
+fires (events within that tolerance fire together). After the events the defending
+clusters cut off from the rim are trapped (:func:`jwet.flow.trapping.mark_trapped`). The
+run stops at breakthrough (an outlet pore invaded), or with an error bit when the method
+cannot go on: a fully trapped front, a singular system, a failed event search.
+
+Volume. The increment of v_f is Δt × the flux through f's meniscus throats, the flux that
+leaves the invading cluster, so Σ_f v_f + (volume of the invaded pores, as they were
+filled) − Q t is the solve's residual only (checked in the tests to 1e-9 relative).
+
+Everything here is pure and jittable on padded arrays (static :class:`FlowOptions`);
+``jax.vmap`` over :class:`FluidProperties` (e.g. θ) runs a sweep in one call.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jwet.errors import describe_bits
+from jwet.flow import capillary as cap
+from jwet.flow import pressure as ps
+from jwet.flow import trapping as tr
+from jwet.flow.quasistatic import INLET, InvasionNetwork, threshold_table
+
+#: Event kinds of the log: the threshold kinds (charging pore reaches v_c, or a pore starts
+#: filling at once), plus the end of a filling (the pore is invaded) and a pinning.
+FILLED, PINNED = 4, 5
+EVENT_NAMES = {cap.BURST: "burst", cap.TOUCH: "touch", cap.OVERLAP: "overlap", INLET: "inlet",
+               FILLED: "filled", PINNED: "pinned", cap.NONE: "none"}
+
+#: Why a run stopped.
+RUNNING, BREAKTHROUGH, FAILED, MAX_STEPS = 0, 1, 2, 3
+STATUS_NAMES = {RUNNING: "running", BREAKTHROUGH: "breakthrough", FAILED: "failed",
+                MAX_STEPS: "step cap reached"}
+
+# Error bits (int32) of FlowState.error.
+ERR_SINGULAR = 1          #: the inlet is not connected to the rim: Q has nowhere to go
+ERR_TRAPPED_FRONT = 2     #: every front pore is trapped: the invasion cannot go on
+ERR_SOLVE = 4             #: a pressure solve did not converge or returned non-finite values
+ERR_EVENT_SEARCH = 8      #: no breakpoint found (no front pore advances, or the root search failed)
+ERR_EVENT_LOG = 16        #: the event log overflowed (raise ``event_capacity``)
+
+ERROR_NAMES = {
+    ERR_SINGULAR: "singular pressure system: the inlet is not connected to the rim",
+    ERR_TRAPPED_FRONT: "every front pore is trapped: no path for the invading fluid",
+    ERR_SOLVE: "a pressure solve failed (not converged or non-finite)",
+    ERR_EVENT_SEARCH: "no next event found (no front pore advances)",
+    ERR_EVENT_LOG: "event log overflow",
+}
+
+
+def describe_error(code: int) -> str:
+    """Human-readable list of the bits set in a flow error code ('ok' for 0)."""
+    return describe_bits(code, ERROR_NAMES)
+
+
+# --------------------------------------------------------------------------------------
+# inputs
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class FluidProperties:
+    """Array parameters of the two fluids and the injection (SI; vmappable).
+
+    Attributes:
+      contact_angle: θ through the invading fluid [degrees] (> 90 drainage, < 90 imbibition).
+      surface_tension: γ [N/m].
+      viscosity_invading, viscosity_defending: η_inv, η_def [Pa·s].
+      injection_rate: Q [m³/s] at the port.
+    """
+
+    contact_angle: jax.Array
+    surface_tension: jax.Array
+    viscosity_invading: jax.Array
+    viscosity_defending: jax.Array
+    injection_rate: jax.Array
+
+
+def paper_fluids(contact_angle, injection_rate=4.3e-11) -> FluidProperties:
+    """The paper's water (invading) and oil (defending), γ = 13 mN/m (MODEL_NOTES §1)."""
+    f = jnp.result_type(float)
+    return FluidProperties(contact_angle=jnp.asarray(contact_angle, f),
+                           surface_tension=jnp.asarray(13e-3, f),
+                           viscosity_invading=jnp.asarray(8.9e-4, f),
+                           viscosity_defending=jnp.asarray(0.34, f),
+                           injection_rate=jnp.asarray(injection_rate, f))
+
+
+def capillary_number(fluid: FluidProperties, scene) -> jax.Array:
+    """Ca* = η_def Q R_out / (γ h d²) of the paper (0.50 with its values)."""
+    return (fluid.viscosity_defending * fluid.injection_rate * scene.outer_radius
+            / (fluid.surface_tension * scene.gap * scene.mean_diameter ** 2))
+
+
+def rate_for_capillary_number(ca, scene, surface_tension=13e-3, viscosity_defending=0.34) -> float:
+    """The injection rate Q [m³/s] that gives Ca* = ``ca`` in ``scene``."""
+    return float(ca) * surface_tension * scene.gap * scene.mean_diameter ** 2 / (
+        viscosity_defending * scene.outer_radius)
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class FlowNetwork:
+    """What the dynamics needs of a network (padded arrays; P pores, T throats).
+
+    Attributes:
+      invasion: the :class:`~jwet.flow.quasistatic.InvasionNetwork` (pore triangles,
+        neighbours, throats, inlet/outlet flags).
+      transmissivity: (T,) k = g η [m³], the throat conductance per unit fluidity.
+      pore_volume: (P,) V [m³] (> 0 on real pores).
+      pore_coords: (P, 2) pore centres [m] (for pictures and measures).
+      inscribed_radius: (P,) r_ins [m] of each pore.
+    """
+
+    invasion: InvasionNetwork
+    transmissivity: jax.Array
+    pore_volume: jax.Array
+    pore_coords: jax.Array
+    inscribed_radius: jax.Array
+
+    @property
+    def n_pores(self) -> int:
+        return self.invasion.n_pores
+
+    @property
+    def n_throats(self) -> int:
+        return self.invasion.throat_conns.shape[0]
+
+
+@dataclass(frozen=True)
+class FlowOptions:
+    """Static options of the dynamics (hashable; a static argument of jit).
+
+    Attributes:
+      events: "all" (burst, touch, overlap) or "burst".
+      min_capacitor_fraction, max_capacitor_fraction: the clip of v_c as fractions of V.
+      event_tol: breakpoints within this fraction of a pore volume fire together.
+      max_step_fraction: a step advances no front pore by more than this fraction of its
+        volume (1: pure event stepping; smaller values resolve the charging in time).
+      max_root_iter: evaluations (pressure solves) allowed in one breakpoint search.
+      max_pin_iter: active-set passes of the pinning rule per evaluation.
+      solver: the CG options of :mod:`jwet.flow.pressure`.
+      scheme: "implicit" (backward-Euler capacitors, the default) or "explicit" (the
+        capacitor jump frozen at v^n: for the stability comparison only).
+    """
+
+    events: str = "all"
+    min_capacitor_fraction: float = 0.05
+    max_capacitor_fraction: float = 0.5
+    event_tol: float = 1e-7
+    max_step_fraction: float = 1.0
+    max_root_iter: int = 60
+    max_pin_iter: int = 4
+    solver: ps.SolverOptions = field(default_factory=lambda: ps.SolverOptions(rtol=1e-13))
+    scheme: str = "implicit"
+
+    def __post_init__(self):
+        if self.events not in ("all", "burst"):
+            raise ValueError("events must be 'all' or 'burst'")
+        if self.scheme not in ("implicit", "explicit"):
+            raise ValueError("scheme must be 'implicit' or 'explicit'")
+        if not 0 < self.min_capacitor_fraction <= self.max_capacitor_fraction < 1:
+            raise ValueError("need 0 < min_capacitor_fraction <= max_capacitor_fraction < 1")
+        if not 0 < self.max_step_fraction <= 1:
+            raise ValueError("max_step_fraction must lie in (0, 1]")
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class PoreTables:
+    """Per-pore capillary laws for each of the 8 meniscus sets s (bit m: throat m holds a
+    meniscus), (P, 8) arrays [SI]: κ_t, event kind, P_e, P_fill, v_c (0: no charging)."""
+
+    kappa: jax.Array
+    kind: jax.Array
+    entry_pressure: jax.Array
+    fill_pressure: jax.Array
+    capacitor_volume: jax.Array
+    battery: jax.Array   #: () P_0 = −2γ cos θ / h [Pa]
+
+
+@functools.partial(jax.jit, static_argnames=("options",))
+def pore_tables(net: FlowNetwork, fluid: FluidProperties, options: FlowOptions = FlowOptions()) -> PoreTables:
+    """Eqs. (1)–(2) for every pore and meniscus set (module docstring)."""
+    inv = net.invasion
+    theta, gamma, h = fluid.contact_angle, fluid.surface_tension, inv.gap
+    table = threshold_table(inv, theta, options.events)
+    kappa = table.kappa
+    finite = jnp.isfinite(kappa)
+    p0 = cap.battery_pressure(gamma, theta, h)
+    pe = jnp.where(finite, cap.entry_pressure(jnp.where(finite, kappa, 0.0), gamma, theta, h), jnp.inf)
+    bits = jnp.asarray(np.array([[(s >> m) & 1 for m in range(3)] for s in range(8)], bool))
+    men_open = bits[None] & ~inv.closed[:, None, :]
+    chargeable = finite & (kappa > 0)
+    vc = cap.capacitor_volume(inv.centres[:, None], inv.radii[:, None], theta, men_open,
+                              jnp.where(chargeable, kappa, 0.0), h)
+    vol = net.pore_volume[:, None]
+    vc = jnp.where(jnp.isfinite(vc), vc, 0.0)
+    vc = jnp.clip(vc, options.min_capacitor_fraction * vol, options.max_capacitor_fraction * vol)
+    vc = jnp.where(chargeable, vc, 0.0)
+    r_ins = net.inscribed_radius
+    r_eq = jnp.sqrt(jnp.maximum(net.pore_volume / h, 0.0) / jnp.pi)
+    r_ins = jnp.where(r_ins > 0, r_ins, jnp.where(r_eq > 0, r_eq, 1.0))
+    pb = cap.body_pressure(r_ins, gamma, theta, h)[:, None]
+    pfill = jnp.where(finite, jnp.minimum(pb, pe), pb)
+    return PoreTables(kappa=kappa, kind=table.kind, entry_pressure=pe, fill_pressure=pfill,
+                      capacitor_volume=vc, battery=p0)
+
+
+# --------------------------------------------------------------------------------------
+# state
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class FlowState:
+    """State of the interface (P pores; SI units).
+
+    Attributes:
+      pore_state: (P,) int8 DEFENDING/FRONT/INVADED/TRAPPED.
+      meniscus_set: (P,) int32, bit m set when throat m holds a meniscus.
+      front_volume: (P,) v [m³] in front (and frozen trapped) pores.
+      filling: (P,) bool, the pore passed v_c (Eq. 2 applies).
+      pinned: (P,) bool, the pore sits at v = 0 with no flux through its menisci.
+      invasion_time: (P,) time the pore was invaded [s] (inf: not invaded).
+      time, injected_volume: () [s], [m³] (Q t).
+      invaded_volume: () Σ of v of the invaded pores when they were invaded [m³].
+      pressure: (2P+2,) last node pressures of the circuit (warm start) [Pa].
+      front_flux: (P,) last flux into each front pore [m³/s].
+      inlet_pressure: () P_inj of the last step [Pa].
+      n_steps, n_invaded, n_solves: () int32 counters.
+      status: () int32 (:data:`RUNNING`, :data:`BREAKTHROUGH`, :data:`FAILED`, :data:`MAX_STEPS`).
+      error: () int32 error bits (:data:`ERR_SINGULAR`, ...).
+    """
+
+    pore_state: jax.Array
+    meniscus_set: jax.Array
+    front_volume: jax.Array
+    filling: jax.Array
+    pinned: jax.Array
+    invasion_time: jax.Array
+    time: jax.Array
+    injected_volume: jax.Array
+    invaded_volume: jax.Array
+    pressure: jax.Array
+    front_flux: jax.Array
+    inlet_pressure: jax.Array
+    n_steps: jax.Array
+    n_invaded: jax.Array
+    n_solves: jax.Array
+    status: jax.Array
+    error: jax.Array
+
+    def volume_error(self) -> jax.Array:
+        """(Σ v + invaded volume − Q t) / (Q t): the relative fluid-volume error."""
+        held = jnp.sum(self.front_volume) + self.invaded_volume
+        return (held - self.injected_volume) / jnp.maximum(self.injected_volume, 1e-300)
+
+
+def init_flow(net: FlowNetwork) -> FlowState:
+    """All pores defending except the front pores at the port (v = 0); trapping applied."""
+    inv = net.invasion
+    p = net.n_pores
+    f = jnp.result_type(float)
+    state = jnp.where(inv.pore_mask & inv.pore_inlet, tr.FRONT, tr.DEFENDING).astype(jnp.int8)
+    state = tr.mark_trapped(state, inv.throat_conns, p, throat_mask=inv.throat_mask, pore_mask=inv.pore_mask)
+    zero = jnp.zeros((), f)
+    return FlowState(pore_state=state, meniscus_set=jnp.zeros(p, jnp.int32),
+                     front_volume=jnp.zeros(p, f), filling=jnp.zeros(p, bool), pinned=jnp.zeros(p, bool),
+                     invasion_time=jnp.full(p, jnp.inf, f), time=zero, injected_volume=zero,
+                     invaded_volume=zero, pressure=jnp.zeros(2 * p + 2, f), front_flux=jnp.zeros(p, f),
+                     inlet_pressure=zero, n_steps=jnp.int32(0), n_invaded=jnp.int32(0),
+                     n_solves=jnp.int32(0), status=jnp.int32(RUNNING), error=jnp.int32(0))
+
+
+# --------------------------------------------------------------------------------------
+# the circuit of one step
+
+
+class _Laws:
+    """Per-pore values of the current meniscus sets (plain container, built in a trace)."""
+
+    def __init__(self, tables: PoreTables, st: FlowState, net: FlowNetwork):
+        ids = jnp.arange(net.n_pores)
+        s = st.meniscus_set
+        self.kind = tables.kind[ids, s]
+        self.pe = tables.entry_pressure[ids, s]
+        self.pfill = tables.fill_pressure[ids, s]
+        self.vc = tables.capacitor_volume[ids, s]
+        self.p0 = tables.battery
+        self.chargeable = self.vc > 0
+        self.cap = jnp.where(self.chargeable, self.vc / jnp.where(self.chargeable, self.pe - self.p0, 1.0), 0.0)
+
+
+def _throat_roles(net: FlowNetwork, st: FlowState):
+    """Classify the T throats by the fluids at their ends (module docstring)."""
+    inv = net.invasion
+    p = net.n_pores
+    conns = inv.throat_conns
+    a, b = conns[:, 0], conns[:, 1]
+    state_n = jnp.concatenate([st.pore_state.astype(jnp.int32), jnp.array([tr.INVADED, tr.DEFENDING])])
+    alive = jnp.concatenate([inv.pore_mask, jnp.array([True, True])])
+    sa, sb = state_n[a], state_n[b]
+    ok = inv.throat_mask & (a != b) & alive[a] & alive[b]
+    invaded_a, invaded_b = sa == tr.INVADED, sb == tr.INVADED
+    front_a = (a < p) & (sa == tr.FRONT)
+    front_b = (b < p) & (sb == tr.FRONT)
+    def_side = lambda s: (s == tr.DEFENDING) | (s == tr.FRONT)  # noqa: E731
+    both_inv = ok & invaded_a & invaded_b
+    both_def = ok & def_side(sa) & def_side(sb)
+    men_b = ok & invaded_a & front_b          # meniscus into b
+    men_a = ok & invaded_b & front_a          # meniscus into a
+    menisc = men_a | men_b
+    front = jnp.where(men_b, b, jnp.where(men_a, a, 0))          # the front pore of a meniscus throat
+    source = jnp.where(men_b, a, jnp.where(men_a, b, 0))         # its invading end
+    return both_inv, both_def, menisc, front, source
+
+
+def _aug(ids, p):
+    """Original node ids (pores, inlet P, outlet P+1) → circuit ids (inlet 2P, outlet 2P+1)."""
+    return jnp.where(ids == p, 2 * p, jnp.where(ids == p + 1, 2 * p + 1, ids))
+
+
+class _Eval:
+    """One backward-Euler evaluation at Δt (with the pinning active set settled)."""
+
+    def __init__(self, v_new, p, q_front, pinned, err, solves):
+        self.v_new, self.p, self.q_front, self.pinned, self.err, self.solves = v_new, p, q_front, pinned, err, solves
+
+    def tree(self):
+        return (self.v_new, self.p, self.q_front, self.pinned, self.err, self.solves)
+
+
+def _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles):
+    """Pressures and front fluxes for a step Δt with the given pinned set."""
+    inv = net.invasion
+    p = net.n_pores
+    both_inv, both_def, menisc, front, source = roles
+    f_state = st.pore_state
+    is_front = (f_state == tr.FRONT) & inv.pore_mask
+    filling = st.filling
+    charging = is_front & ~filling & laws.chargeable
+    active_front = is_front & ~pinned
+    implicit = options.scheme == "implicit"
+
+    k = net.transmissivity
+    eta_men = 0.5 * (fluid.viscosity_invading + fluid.viscosity_defending)
+    men_on = menisc & active_front[front]
+    g_t = jnp.where(both_inv, k / fluid.viscosity_invading,
+                    jnp.where(both_def, k / fluid.viscosity_defending, jnp.where(men_on, k / eta_men, 0.0)))
+    mask_t = both_inv | both_def | men_on
+    conns = inv.throat_conns
+    a_aug = _aug(conns[:, 0], p)
+    b_aug = _aug(conns[:, 1], p)
+    to_node = jnp.where(charging[front] & implicit, p + front, front)       # meniscus node or the pore
+    a_aug = jnp.where(menisc, _aug(source, p), a_aug)
+    b_aug = jnp.where(menisc, to_node, b_aug)
+    cap_jump = laws.p0 + st.front_volume / jnp.where(laws.chargeable, laws.cap, 1.0)
+    jump_f = jnp.where(charging, cap_jump, laws.pfill)              # explicit: frozen capacitor jump
+    j_t = jnp.where(menisc, jnp.where(charging[front] & implicit, 0.0, jump_f[front]), 0.0)
+
+    # capacitor throats m_f → f (implicit scheme)
+    cap_on = charging & ~pinned & implicit
+    g_c = jnp.where(cap_on, laws.cap / dt, 0.0)
+    j_c = jnp.where(cap_on, cap_jump, 0.0)
+    ids = jnp.arange(p)
+    conns_all = jnp.concatenate([jnp.stack([a_aug, b_aug], 1), jnp.stack([p + ids, ids], 1)])
+    g_all = jnp.concatenate([g_t, g_c])
+    j_all = jnp.concatenate([j_t, j_c])
+    m_all = jnp.concatenate([mask_t, cap_on])
+    node_mask = jnp.concatenate([inv.pore_mask & (f_state != tr.TRAPPED), cap_on, jnp.array([True, True])])
+    sol = ps.solve_pressure(conns_all, g_all, ps.CircuitSpec(2 * p), throat_mask=m_all, node_mask=node_mask,
+                            inlet_rate=fluid.injection_rate, jumps=j_all, initial_guess=st.pressure,
+                            options=options.solver)
+    q_t = sol.throat_flux[: conns.shape[0]]
+    q_front = jax.ops.segment_sum(jnp.where(men_on, q_t, 0.0), front, num_segments=p)
+    q_front = jnp.where(active_front, q_front, 0.0)
+    # drive of the pinned pores: the flux their menisci would take at the current pressures
+    pres = sol.pressure
+    pf = jnp.concatenate([pres[:p], pres[2 * p:]])            # original node ids
+    drive_t = jnp.where(menisc & pinned[front],
+                        k / eta_men * (pf[source] - pf[front] - jump_f[front]), 0.0)
+    drive = jax.ops.segment_sum(drive_t, front, num_segments=p)
+    return sol, q_front, drive
+
+
+def _evaluate(net, laws, fluid, st, dt, options, roles) -> _Eval:
+    """Backward-Euler step of length Δt with the complementarity v ≥ 0 settled.
+
+    Active set: pin the pores at v = 0 whose flux would be negative, release pinned pores
+    whose drive is positive, re-solve; at most ``max_pin_iter`` passes (the last set is
+    kept). A solve that finds the inlet cut off releases every pin: at constant Q the
+    pressure rises until some meniscus moves.
+    """
+    inv = net.invasion
+    is_front = (st.pore_state == tr.FRONT) & inv.pore_mask
+    tol_v = options.event_tol * net.pore_volume
+    at_zero = st.front_volume <= tol_v
+
+    def once(pinned):
+        sol, q, drive = _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles)
+        v_new = st.front_volume + dt * q
+        pin = is_front & ~pinned & at_zero & (v_new < 0)
+        release = pinned & (drive > 0)
+        disconnected = (sol.error & ps.ERR_INLET_DISCONNECTED) != 0
+        cand = jnp.where(disconnected, jnp.zeros_like(pinned), (pinned | pin) & ~release)
+        return (pinned, cand, sol.pressure, q, v_new, sol.error)
+
+    def cond(c):
+        it, (pinned, cand, *_) = c
+        return jnp.any(cand != pinned) & (it < options.max_pin_iter)
+
+    def body(c):
+        it, (_, cand, *_) = c
+        return it + 1, once(cand)
+
+    it, (pinned, _, pres, q, v_new, serr) = jax.lax.while_loop(cond, body, (jnp.int32(1), once(st.pinned)))
+    v_new = jnp.where(is_front, v_new, st.front_volume)
+    err = (jnp.where((serr & ps.ERR_INLET_DISCONNECTED) != 0, ERR_SINGULAR, 0)
+           | jnp.where((serr & (ps.ERR_NOT_CONVERGED | ps.ERR_NONFINITE)) != 0, ERR_SOLVE, 0))
+    return _Eval(v_new, pres, q, pinned, err.astype(jnp.int32), it)
+
+
+def _targets(net, laws, st, options):
+    """Per-pore breakpoint target volume and which pores advance (unpinned, untrapped fronts)."""
+    inv = net.invasion
+    is_front = (st.pore_state == tr.FRONT) & inv.pore_mask
+    target = jnp.where(st.filling | ~laws.chargeable, net.pore_volume, laws.vc)
+    cap_step = st.front_volume + options.max_step_fraction * net.pore_volume
+    return jnp.minimum(target, cap_step), target, is_front
+
+
+def _residual(v_new, v_old, target, moving, vol, tol):
+    """r_f = (v − target)/V for advancing pores; −v/V for a receding pore that started above 0."""
+    up = (v_new - target) / vol
+    down = jnp.where(v_old > tol * vol, -v_new / vol, -jnp.inf)
+    r = jnp.maximum(up, down)
+    return jnp.where(moving, r, -jnp.inf)
+
+
+def _safe_vol(net):
+    return jnp.where(net.pore_volume > 0, net.pore_volume, 1.0)
+
+
+def _estimate(v, q, target, moving, vol, tol):
+    """Time for the first pore to reach its target (or 0) at fluxes q; inf if none moves."""
+    t_up = jnp.where(moving & (q > 0), (target - v) / jnp.where(q > 0, q, 1.0), jnp.inf)
+    t_dn = jnp.where(moving & (q < 0) & (v > tol * vol), v / jnp.where(q < 0, -q, 1.0), jnp.inf)
+    return jnp.min(jnp.minimum(t_up, t_dn))
+
+
+def _find_step(net, laws, fluid, st, options, roles):
+    """The breakpoint search of the module docstring: returns (dt, _Eval, residuals, ok)."""
+    tol = options.event_tol
+    vol = _safe_vol(net)
+    target, _, is_front = _targets(net, laws, st, options)
+    moving = is_front & ~st.pinned
+    v0 = st.front_volume
+    # first guess from the last fluxes (or from Q into the nearest target)
+    guess = _estimate(v0, st.front_flux, target, moving, vol, tol)
+    gap_min = jnp.min(jnp.where(moving, target - v0, jnp.inf))
+    fallback = gap_min / fluid.injection_rate
+    guess = jnp.where(jnp.isfinite(guess) & (guess > 0), guess, fallback)
+    guess = jnp.where(jnp.isfinite(guess) & (guess > 0), guess, 1.0)
+
+    def resid(ev):
+        r = _residual(ev.v_new, v0, target, is_front & ~ev.pinned, vol, tol)
+        fmax = jnp.max(r)
+        return jnp.where(jnp.isfinite(fmax), fmax, -2.0), r
+
+    def run(dt):
+        ev = _evaluate(net, laws, fluid, st, dt, options, roles)
+        fmax, r = resid(ev)
+        return ev, fmax, r
+
+    ev0, f0, r0 = run(guess)
+    short0 = f0 < -tol
+    init = dict(lo=jnp.where(short0, guess, 0.0), flo=jnp.where(short0, f0, -1.0), hi=guess, fhi=f0,
+                ev=ev0.tree(), ev_lo=ev0.tree(), r=r0, r_lo=r0, x=guess, side=jnp.int32(0), it=jnp.int32(1),
+                bracket=f0 > 0, done=(f0 <= 0) & ~short0, solves=ev0.solves)
+
+    def cond(c):
+        return ~c["done"] & (c["it"] < options.max_root_iter)
+
+    def body(c):
+        lo, flo, hi, fhi = c["lo"], c["flo"], c["hi"], c["fhi"]
+        ev_last = _Eval(*c["ev"])
+        # not bracketed yet: extrapolate from the fluxes at the last (too short) step
+        est = _estimate(ev_last.v_new, ev_last.q_front, target, is_front & ~ev_last.pinned, vol, tol)
+        x_expand = c["x"] + jnp.where(jnp.isfinite(est), jnp.clip(est, 1e-3 * c["x"], 1e3 * c["x"]), c["x"])
+        # bracketed: Illinois (regula falsi; bisection if the secant leaves the bracket)
+        x_ill = (lo * fhi - hi * flo) / jnp.where(fhi != flo, fhi - flo, 1.0)
+        x_ill = jnp.where((x_ill > lo) & (x_ill < hi), x_ill, 0.5 * (lo + hi))
+        x = jnp.where(c["bracket"], x_ill, x_expand)
+        ev, fx, r = run(x)
+        short, long_ = fx < -tol, fx > 0
+        side = jnp.where(long_, 1, -1).astype(jnp.int32)
+        lo2, flo2 = jnp.where(short, x, lo), jnp.where(short, fx, flo)
+        hi2, fhi2 = jnp.where(long_, x, hi), jnp.where(long_, fx, fhi)
+        flo2 = jnp.where(c["bracket"] & long_ & (c["side"] == 1), 0.5 * flo2, flo2)
+        fhi2 = jnp.where(c["bracket"] & short & (c["side"] == -1), 0.5 * fhi2, fhi2)
+        return dict(lo=lo2, flo=flo2, hi=hi2, fhi=fhi2, ev=ev.tree(),
+                    ev_lo=jax.tree.map(lambda n, o: jnp.where(short, n, o), ev.tree(), c["ev_lo"]),
+                    r=r, r_lo=jnp.where(short, r, c["r_lo"]), x=x, side=side, it=c["it"] + 1,
+                    bracket=c["bracket"] | long_, done=~short & ~long_, solves=c["solves"] + ev.solves)
+
+    out = jax.lax.while_loop(cond, body, init)
+    # not converged: fall back on the longest step known to fall short (no event fires)
+    use_lo = ~out["done"] & (out["lo"] > 0)
+    ev = jax.tree.map(lambda a, b: jnp.where(use_lo, b, a), out["ev"], out["ev_lo"])
+    r = jnp.where(use_lo, out["r_lo"], out["r"])
+    dt = jnp.where(out["done"], out["x"], jnp.where(use_lo, out["lo"], 0.0))
+    ok = out["done"] | use_lo
+    return dt, _Eval(*ev), r, ok, out["solves"]
+
+
+# --------------------------------------------------------------------------------------
+# events and the step
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class FlowRecord:
+    """Per-step and per-event records of one chunk (fixed capacities, −1/NaN past the counts).
+
+    Steps (K,): time [s], inlet_pressure [Pa], injected_volume, front_volume (Σ v),
+    invaded_volume [m³], n_invaded, n_front (untrapped front pores), solves (pressure
+    solves of the step). Events (E,): event_time [s], event_pore, event_kind
+    (:data:`EVENT_NAMES`), event_pressure (P_inj at the event) [Pa].
+    n_records, n_events: () int32 counts.
+    """
+
+    time: jax.Array
+    inlet_pressure: jax.Array
+    injected_volume: jax.Array
+    front_volume: jax.Array
+    invaded_volume: jax.Array
+    n_invaded: jax.Array
+    n_front: jax.Array
+    solves: jax.Array
+    event_time: jax.Array
+    event_pore: jax.Array
+    event_kind: jax.Array
+    event_pressure: jax.Array
+    n_records: jax.Array
+    n_events: jax.Array
+
+
+def _empty_record(k, e, dtype):
+    nan = jnp.full(k, jnp.nan, dtype)
+    return FlowRecord(time=nan, inlet_pressure=nan, injected_volume=nan, front_volume=nan, invaded_volume=nan,
+                      n_invaded=jnp.full(k, -1, jnp.int32), n_front=jnp.full(k, -1, jnp.int32),
+                      solves=jnp.full(k, -1, jnp.int32), event_time=jnp.full(e, jnp.nan, dtype),
+                      event_pore=jnp.full(e, -1, jnp.int32), event_kind=jnp.full(e, cap.NONE, jnp.int32),
+                      event_pressure=jnp.full(e, jnp.nan, dtype), n_records=jnp.int32(0), n_events=jnp.int32(0))
+
+
+def _log(rec: FlowRecord, flags, kinds, time, pressure):
+    """Append one event per set flag (pore order) to the log."""
+    e = rec.event_pore.shape[0]
+    pos = rec.n_events + jnp.cumsum(flags) - 1
+    ok = flags & (pos < e)
+    idx = jnp.where(ok, pos, e)            # out of range: dropped by mode="drop"
+    pores = jnp.arange(flags.shape[0], dtype=jnp.int32)
+    n = jnp.sum(flags).astype(jnp.int32)
+    rec = FlowRecord(**{**rec.__dict__,
+                        "event_time": rec.event_time.at[idx].set(time, mode="drop"),
+                        "event_pore": rec.event_pore.at[idx].set(pores, mode="drop"),
+                        "event_kind": rec.event_kind.at[idx].set(kinds, mode="drop"),
+                        "event_pressure": rec.event_pressure.at[idx].set(pressure, mode="drop"),
+                        "n_events": rec.n_events + n})
+    return rec, rec.n_events > e
+
+
+def _start_filling(net, tables, st, rec, options):
+    """Front pores past their (possibly new) v_c, or with no charging phase, start filling."""
+    laws = _Laws(tables, st, net)
+    is_front = (st.pore_state == tr.FRONT) & net.invasion.pore_mask
+    tol_v = options.event_tol * net.pore_volume
+    start = is_front & ~st.filling & (~laws.chargeable | (st.front_volume >= laws.vc - tol_v))
+    rec, over = _log(rec, start, laws.kind, st.time, st.inlet_pressure)
+    return FlowState(**{**st.__dict__, "filling": st.filling | start}), rec, over
+
+
+def _invade(net, st, newly, rec):
+    """Mark ``newly`` invaded; their defending neighbours become front pores; trap."""
+    inv = net.invasion
+    p = net.n_pores
+    nb = inv.neighbors
+    weights = jnp.array([1, 2, 4], jnp.int32)
+    hit = (nb >= 0) & newly[jnp.clip(nb, 0, p - 1)]
+    mask = st.meniscus_set + jnp.sum(jnp.where(hit, weights, 0), axis=1).astype(jnp.int32)
+    state = jnp.where(newly, jnp.int8(tr.INVADED), st.pore_state)
+    touched = jnp.any(hit, axis=1) & (state == tr.DEFENDING) & inv.pore_mask
+    state = jnp.where(touched, jnp.int8(tr.FRONT), state)
+    state = tr.mark_trapped(state, inv.throat_conns, p, throat_mask=inv.throat_mask, pore_mask=inv.pore_mask)
+    invaded_volume = st.invaded_volume + jnp.sum(jnp.where(newly, st.front_volume, 0.0))
+    clear = newly | touched
+    return FlowState(**{**st.__dict__,
+                        "pore_state": state, "meniscus_set": mask,
+                        "front_volume": jnp.where(clear, 0.0, st.front_volume),
+                        "filling": jnp.where(clear, False, st.filling),
+                        "pinned": jnp.where(clear, False, st.pinned),
+                        "invasion_time": jnp.where(newly, st.time, st.invasion_time),
+                        "invaded_volume": invaded_volume,
+                        "n_invaded": st.n_invaded + jnp.sum(newly).astype(jnp.int32)})
+
+
+def flow_step(net: FlowNetwork, tables: PoreTables, fluid: FluidProperties, st: FlowState,
+              rec: FlowRecord, options: FlowOptions = FlowOptions()):
+    """One step to the next breakpoint, its events, trapping, and the records (pure).
+
+    Returns (state, record). A state that is not RUNNING is returned unchanged.
+    """
+    inv = net.invasion
+    p = net.n_pores
+    st, rec, over1 = _start_filling(net, tables, st, rec, options)
+    laws = _Laws(tables, st, net)
+    roles = _throat_roles(net, st)
+    dt, ev, r, ok, solves = _find_step(net, laws, fluid, st, options, roles)
+    is_front = (st.pore_state == tr.FRONT) & inv.pore_mask
+    tol = options.event_tol
+    _, target_true, _ = _targets(net, laws, st, options)
+    v_new = jnp.where(is_front, ev.v_new, st.front_volume)
+    time = st.time + dt
+    p_inj = ev.p[2 * p]
+    fire = is_front & ~ev.pinned & (r >= -tol) & ok & (dt > 0)
+    reached = v_new >= target_true - tol * net.pore_volume
+    filled = fire & st.filling & reached
+    charged = fire & ~st.filling & laws.chargeable & reached
+    receded = fire & (v_new <= tol * net.pore_volume) & ~filled & ~charged
+    newly_pinned = (ev.pinned & ~st.pinned) | receded
+    st = FlowState(**{**st.__dict__,
+                      "front_volume": v_new, "pinned": ev.pinned | receded,
+                      "time": time, "injected_volume": st.injected_volume + fluid.injection_rate * dt,
+                      "pressure": ev.p, "front_flux": ev.q_front, "inlet_pressure": p_inj,
+                      "n_solves": st.n_solves + solves, "n_steps": st.n_steps + 1})
+    rec, over2 = _log(rec, charged, laws.kind, time, p_inj)
+    st = FlowState(**{**st.__dict__, "filling": st.filling | charged})
+    rec, over3 = _log(rec, newly_pinned, jnp.full(p, PINNED, jnp.int32), time, p_inj)
+    rec, over4 = _log(rec, filled, jnp.full(p, FILLED, jnp.int32), time, p_inj)
+    st = _invade(net, st, filled, rec)
+
+    # stop rules
+    breakthrough = jnp.any(filled & inv.pore_outlet)
+    live_front = jnp.any((st.pore_state == tr.FRONT) & inv.pore_mask)
+    err = (ev.err | jnp.where(ok, 0, ERR_EVENT_SEARCH) | jnp.where(live_front | breakthrough, 0, ERR_TRAPPED_FRONT)
+           | jnp.where(over1 | over2 | over3 | over4, ERR_EVENT_LOG, 0))
+    status = jnp.where(breakthrough, BREAKTHROUGH, jnp.where(err != 0, FAILED, RUNNING))
+    st = FlowState(**{**st.__dict__, "error": st.error | err.astype(jnp.int32), "status": status.astype(jnp.int32)})
+
+    k = rec.n_records
+    n_front = jnp.sum((st.pore_state == tr.FRONT) & inv.pore_mask).astype(jnp.int32)
+    rec = FlowRecord(**{**rec.__dict__,
+                        "time": rec.time.at[k].set(st.time, mode="drop"),
+                        "inlet_pressure": rec.inlet_pressure.at[k].set(p_inj, mode="drop"),
+                        "injected_volume": rec.injected_volume.at[k].set(st.injected_volume, mode="drop"),
+                        "front_volume": rec.front_volume.at[k].set(jnp.sum(st.front_volume), mode="drop"),
+                        "invaded_volume": rec.invaded_volume.at[k].set(st.invaded_volume, mode="drop"),
+                        "n_invaded": rec.n_invaded.at[k].set(st.n_invaded, mode="drop"),
+                        "n_front": rec.n_front.at[k].set(n_front, mode="drop"),
+                        "solves": rec.solves.at[k].set(solves, mode="drop"),
+                        "n_records": k + 1})
+    return st, rec
+
+
+@functools.partial(jax.jit, static_argnames=("n_steps", "event_capacity", "options"))
+def flow_chunk(net: FlowNetwork, tables: PoreTables, fluid: FluidProperties, st: FlowState,
+               n_steps: int = 256, event_capacity: int | None = None, options: FlowOptions = FlowOptions()):
+    """Up to ``n_steps`` steps in a ``lax.while_loop`` (stops early when the run stops or the
+    event log is nearly full). Returns (state, :class:`FlowRecord` of the chunk)."""
+    e = 4 * n_steps if event_capacity is None else int(event_capacity)
+    margin = min(e // 2, 64)
+    rec0 = _empty_record(n_steps, e, st.front_volume.dtype)
+
+    def cond(c):
+        s, r = c
+        return (s.status == RUNNING) & (r.n_records < n_steps) & (r.n_events < e - margin)
+
+    def body(c):
+        s, r = c
+        return flow_step(net, tables, fluid, s, r, options)
+
+    return jax.lax.while_loop(cond, body, (st, rec0))
+
+
+# --------------------------------------------------------------------------------------
+# fixed-Δt evaluation (stability comparison)
+
+
+@functools.partial(jax.jit, static_argnames=("options",))
+def advance_fixed(net: FlowNetwork, tables: PoreTables, fluid: FluidProperties, st: FlowState, dt,
+                  options: FlowOptions = FlowOptions()):
+    """One step of fixed length Δt without events (front volumes not clipped): the capacitor
+    update of ``options.scheme``. For the stability comparison of implicit and explicit
+    capacitors; the dynamics itself uses :func:`flow_step`."""
+    laws = _Laws(tables, st, net)
+    roles = _throat_roles(net, st)
+    ev = _evaluate(net, laws, fluid, st, jnp.asarray(dt, st.front_volume.dtype), options, roles)
+    is_front = (st.pore_state == tr.FRONT) & net.invasion.pore_mask
+    return FlowState(**{**st.__dict__, "front_volume": jnp.where(is_front, ev.v_new, st.front_volume),
+                        "pinned": ev.pinned, "pressure": ev.p, "front_flux": ev.q_front,
+                        "inlet_pressure": ev.p[2 * net.n_pores], "time": st.time + dt,
+                        "injected_volume": st.injected_volume + fluid.injection_rate * dt,
+                        "error": st.error | ev.err})
