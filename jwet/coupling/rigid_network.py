@@ -88,7 +88,8 @@ def flow_network(topology, geometry, positions, radii, spec, *, floor_width=None
     r_ins = inscribed_radius(inv.centres, inv.radii)
     return FlowNetwork(invasion=inv, transmissivity=jnp.asarray(k), pore_volume=jnp.asarray(geometry.pore_volume),
                        pore_coords=jnp.asarray(geometry.pore_coords),
-                       inscribed_radius=jnp.where(inv.pore_mask, r_ins, 0.0))
+                       inscribed_radius=jnp.where(inv.pore_mask, r_ins, 0.0),
+                       pore_volume_rate=jnp.zeros_like(jnp.asarray(geometry.pore_volume)))
 
 
 def rigid_flow_network(positions, radii, scene, *, floor_width=None):

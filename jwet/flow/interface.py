@@ -157,6 +157,9 @@ class FlowNetwork:
       pore_volume: (P,) V [m³] (> 0 on real pores).
       pore_coords: (P, 2) pore centres [m] (for pictures and measures).
       inscribed_radius: (P,) r_ins [m] of each pore.
+      pore_volume_rate: (P,) dV/dt [m³/s] where grains move the pore walls (0 on a rigid
+        pack): a source −dV/dt at the pore's node; the invaded pores' share is drawn from
+        the injected fluid (the growing cavity consumes it).
     """
 
     invasion: InvasionNetwork
@@ -164,6 +167,7 @@ class FlowNetwork:
     pore_volume: jax.Array
     pore_coords: jax.Array
     inscribed_radius: jax.Array
+    pore_volume_rate: jax.Array
 
     @property
     def n_pores(self) -> int:
@@ -271,7 +275,8 @@ class FlowState:
       pinned: (P,) bool, the pore sits at v = 0 with no flux through its menisci.
       invasion_time: (P,) time the pore was invaded [s] (inf: not invaded).
       time, injected_volume: () [s], [m³] (Q t).
-      invaded_volume: () Σ of v of the invaded pores when they were invaded [m³].
+      invaded_volume: () invading fluid in the invaded pores [m³]: Σ of v of each when it was
+        invaded, plus ∫ dV/dt dt of the invaded pores since (moving grains).
       pressure: (2P+2,) last node pressures of the circuit (warm start) [Pa].
       front_flux: (P,) last flux into each front pore [m³/s].
       inlet_pressure: () P_inj of the last step [Pa].
@@ -416,9 +421,11 @@ def _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles):
     j_all = jnp.concatenate([j_t, j_c])
     m_all = jnp.concatenate([mask_t, cap_on])
     node_mask = jnp.concatenate([inv.pore_mask & (f_state != tr.TRAPPED), cap_on, jnp.array([True, True])])
+    src = jnp.where(node_mask[:p], -net.pore_volume_rate, 0.0)
+    sources = jnp.concatenate([src, jnp.zeros(p + 2, src.dtype)])
     sol = ps.solve_pressure(conns_all, g_all, ps.CircuitSpec(2 * p), throat_mask=m_all, node_mask=node_mask,
-                            inlet_rate=fluid.injection_rate, jumps=j_all, initial_guess=st.pressure,
-                            options=options.solver)
+                            sources=sources, inlet_rate=fluid.injection_rate, jumps=j_all,
+                            initial_guess=st.pressure, options=options.solver)
     q_t = sol.throat_flux[: conns.shape[0]]
     q_front = jax.ops.segment_sum(jnp.where(men_on, q_t, 0.0), front, num_segments=p)
     q_front = jnp.where(active_front, q_front, 0.0)
@@ -677,8 +684,10 @@ def flow_step(net: FlowNetwork, tables: PoreTables, fluid: FluidProperties, st: 
     charged = fire & ~st.filling & laws.chargeable & reached
     receded = fire & (v_new <= tol * net.pore_volume) & ~filled & ~charged
     newly_pinned = (ev.pinned & ~st.pinned) | receded
+    grown = jnp.sum(jnp.where(st.pore_state == tr.INVADED, net.pore_volume_rate, 0.0)) * dt
     st = FlowState(**{**st.__dict__,
                       "front_volume": v_new, "pinned": ev.pinned | receded,
+                      "invaded_volume": st.invaded_volume + grown,
                       "time": time, "injected_volume": st.injected_volume + fluid.injection_rate * dt,
                       "pressure": ev.p, "front_flux": ev.q_front, "inlet_pressure": p_inj,
                       "n_solves": st.n_solves + solves, "n_steps": st.n_steps + 1})
@@ -713,22 +722,35 @@ def flow_step(net: FlowNetwork, tables: PoreTables, fluid: FluidProperties, st: 
 
 @functools.partial(jax.jit, static_argnames=("n_steps", "event_capacity", "options"))
 def flow_chunk(net: FlowNetwork, tables: PoreTables, fluid: FluidProperties, st: FlowState,
-               n_steps: int = 256, event_capacity: int | None = None, options: FlowOptions = FlowOptions()):
-    """Up to ``n_steps`` steps in a ``lax.while_loop`` (stops early when the run stops or the
-    event log is nearly full). Returns (state, :class:`FlowRecord` of the chunk)."""
+               n_steps: int = 256, event_capacity: int | None = None, options: FlowOptions = FlowOptions(),
+               max_invaded=None):
+    """Up to ``n_steps`` steps in a ``lax.while_loop`` (stops early when the run stops, the
+    event log is nearly full, or — when given — ``n_invaded`` reaches ``max_invaded``, the
+    coupling's rule). Returns (state, :class:`FlowRecord` of the chunk)."""
     e = 4 * n_steps if event_capacity is None else int(event_capacity)
     margin = min(e // 2, 64)
     rec0 = _empty_record(n_steps, e, st.front_volume.dtype)
+    cap_inv = jnp.iinfo(jnp.int32).max if max_invaded is None else max_invaded
 
     def cond(c):
         s, r = c
-        return (s.status == RUNNING) & (r.n_records < n_steps) & (r.n_events < e - margin)
+        return ((s.status == RUNNING) & (r.n_records < n_steps) & (r.n_events < e - margin)
+                & (s.n_invaded < cap_inv))
 
     def body(c):
         s, r = c
         return flow_step(net, tables, fluid, s, r, options)
 
     return jax.lax.while_loop(cond, body, (st, rec0))
+
+
+def front_jump(net: FlowNetwork, tables: PoreTables, st: FlowState) -> jax.Array:
+    """(P,) the pressure jump Δp across the menisci of each front pore [Pa] (Eq. 1 while
+    charging, Eq. 2 while filling); 0 elsewhere."""
+    laws = _Laws(tables, st, net)
+    cap_jump = laws.p0 + st.front_volume / jnp.where(laws.chargeable, laws.cap, 1.0)
+    jump = jnp.where(st.filling | ~laws.chargeable, laws.pfill, cap_jump)
+    return jnp.where((st.pore_state == tr.FRONT) & net.invasion.pore_mask, jump, 0.0)
 
 
 # --------------------------------------------------------------------------------------
