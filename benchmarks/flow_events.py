@@ -65,9 +65,53 @@ def openpnm_entry_pressures(d, net_pores, spec, topo, positions, radii, theta, g
     return gamma * (kb - 2.0 * np.cos(np.deg2rad(theta)) / spec.gap)
 
 
+def dynamic_side(pk, theta, n_steps):
+    """The moving-capacitor dynamics on the same rigid network at the paper's Ca* = 0.5:
+    breakpoints (events) per second, pressure solves per breakpoint, time per solve, and a
+    single solve of the circuit timed apart (warm, after compilation)."""
+    from jwet.coupling.rigid_network import rigid_flow_network
+    from jwet.flow import interface as fi
+
+    net, _ = rigid_flow_network(pk.positions, pk.radii, pk.scene)
+    fluid = fi.paper_fluids(theta, fi.rate_for_capillary_number(0.5, pk.scene))
+    t0 = time.perf_counter()
+    tables = fi.pore_tables(net, fluid)
+    jax.block_until_ready(tables)
+    t_tables_first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(fi.pore_tables(net, fluid))
+    t_tables = time.perf_counter() - t0
+    st = fi.init_flow(net)
+    t0 = time.perf_counter()
+    st, rec = fi.flow_chunk(net, tables, fluid, st, n_steps=8)
+    jax.block_until_ready(st)
+    t_first = time.perf_counter() - t0          # compilation + 8 steps
+    s0, k0 = int(st.n_solves), int(st.n_steps)
+    t0 = time.perf_counter()
+    st, rec = fi.flow_chunk(net, tables, fluid, st, n_steps=8)   # same shapes: no recompilation
+    while int(st.n_steps) - k0 < n_steps and int(st.status) == fi.RUNNING:
+        st, rec = fi.flow_chunk(net, tables, fluid, st, n_steps=8)
+    jax.block_until_ready(st)
+    t_run = time.perf_counter() - t0
+    steps, solves = int(st.n_steps) - k0, int(st.n_solves) - s0
+    adv = jax.jit(lambda s, dt: fi.advance_fixed(net, tables, fluid, s, dt))
+    jax.block_until_ready(adv(st, 1e-3))
+    t0 = time.perf_counter()
+    for _ in range(5):
+        jax.block_until_ready(adv(st, 1e-3))
+    t_solve = (time.perf_counter() - t0) / 5
+    return {"capillary_number": 0.5, "tables_first_call_s": t_tables_first, "tables_s": t_tables,
+            "compile_plus_8_steps_s": t_first, "steps_timed": steps, "run_s": t_run,
+            "breakpoints_per_s": steps / t_run, "solves_per_breakpoint": solves / max(steps, 1),
+            "s_per_solve_in_run": t_run / max(solves, 1), "one_fixed_step_solve_s": t_solve,
+            "n_invaded_after": int(st.n_invaded), "status": fi.STATUS_NAMES[int(st.status)]}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--theta", type=float, default=140.0)
+    ap.add_argument("--dynamic-steps", type=int, default=128,
+                    help="breakpoints of the moving-capacitor dynamics to time (0: skip)")
     args = ap.parse_args()
     theta, gamma = args.theta, qs.GAMMA
     path = HERE / ".cache" / "packing_paper_0.84.h5"
@@ -141,6 +185,8 @@ def main():
                 "same_breakthrough_pore": bool(pores[np.argmin(np.where(is_out, seq, np.inf))]
                                                == int(inv.order[n - 1])),
             }
+    if args.dynamic_steps > 0:
+        res["dynamic"] = dynamic_side(pk, theta, args.dynamic_steps)
     out = HERE / "results" / "flow_events.json"
     out.write_text(json.dumps(res, indent=2))
     print(json.dumps(res, indent=2))

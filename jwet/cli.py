@@ -69,6 +69,101 @@ def cmd_pack(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    _enable_x64()
+    import dataclasses
+
+    import numpy as np
+
+    from jwet import io, plot
+    from jwet.analysis.regimes import REGIMES, classify
+    from jwet.coupling import simulate as sim
+    from jwet.flow import interface as fi
+    from jwet.grains.packing import PackingError, pack
+    from jwet.scene import load_scene
+
+    out_dir = Path(args.out or f"run_{Path(str(args.scene)).stem}_theta{args.theta:g}_phi{args.phi0:.2f}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if args.restart:
+        coupled, packing, fluid, material, options = io.load_checkpoint(args.restart)
+        options = dataclasses.replace(options, max_coupling_steps=args.max_steps)
+        print(f"jwet run: restart from {args.restart} at coupling step {coupled.step}", flush=True)
+    else:
+        if not 0.0 < args.theta < 180.0:
+            raise ValueError(f"--theta must lie in (0, 180) degrees, got {args.theta}")
+        if args.packing:
+            packing = io.load_packing(args.packing)
+        else:
+            scene = load_scene(args.scene)
+            print(f"jwet run: packing scene {scene.name!r} at phi0 = {args.phi0} (seed {args.seed}) ...", flush=True)
+            try:
+                packing = pack(scene, args.phi0, seed=args.seed)
+            except PackingError as err:
+                print(f"jwet run: {err}", file=sys.stderr)
+                return 2
+            io.save_packing(out_dir / "packing.h5", packing)
+        rate = fi.rate_for_capillary_number(args.ca, packing.scene)
+        fluid = fi.paper_fluids(args.theta, rate)
+        material = None
+        options = sim.CouplingOptions(invasions_per_step=args.invasions_per_step, max_coupling_steps=args.max_steps,
+                                      frozen=args.frozen)
+        coupled = None
+    scene = packing.scene
+    gd = 13e-3 / scene.mean_diameter
+    theta = float(fluid.contact_angle)
+    print(f"jwet run: scene {scene.name!r}, {packing.n_grains} grains, phi0 = {packing.phi0:.3f}, theta = {theta:g} deg, "
+          f"Q = {float(fluid.injection_rate):.3g} m^3/s (Ca* = {float(fi.capillary_number(fluid, scene)):.3g})",
+          flush=True)
+    tty = sys.stdout.isatty()
+
+    def progress(c):
+        if not args.verbose:
+            return
+        inv = np.asarray(c.flow.pore_state) == 2
+        reach = np.linalg.norm(np.asarray(c.net.pore_coords)[inv], axis=1).max() if inv.any() else 0.0
+        frac = min(reach / scene.outer_radius, 1.0)
+        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+        line = (f"  [{bar}] front {100 * frac:5.1f} % of R_out | step {c.step:5d} | t {float(c.flow.time):8.3g} s | "
+                f"{int(c.flow.n_invaded):5d} invaded | P* {float(c.flow.inlet_pressure) / gd:7.2f} | "
+                f"{time.perf_counter() - t0:6.0f} s")
+        if tty:
+            print("\r" + line, end="", flush=True)
+        elif c.step % 10 == 0:
+            print(line, flush=True)
+
+    def checkpoint(c):
+        if args.checkpoint_every and c.step % args.checkpoint_every == 0:
+            io.save_checkpoint(out_dir / "checkpoint.h5", c, packing, options)
+
+    result = sim.simulate(packing, fluid, material, options, progress=progress, state=coupled, checkpoint=checkpoint)
+    if tty and args.verbose:
+        print()
+    evidence = sim.regime_evidence(result, packing)
+    label, reasons = classify(evidence, sim.regime_thresholds(scene))
+    info = {"regime": label, "regime_name": REGIMES[label], "reasons": reasons,
+            "evidence": dataclasses.asdict(evidence), "wall_time_s": time.perf_counter() - t0,
+            "timings_s": result.final.timings, "retriangulations": result.final.retriangulations}
+    io.save_simulation(out_dir / "run.h5", result, packing, info=info)
+    io.save_checkpoint(out_dir / "checkpoint.h5", result.final, packing, options)
+    c = result.final
+    title = (f"{scene.name}: theta = {theta:g} deg, phi0 = {packing.phi0:.2f}: regime {label} "
+             f"({REGIMES[label]})")
+    plot.plot_invasion_pattern(np.asarray(c.grain_state.position), np.asarray(c.grains.radius), scene,
+                               c.net.invasion.centres, c.flow.pore_state, title=title,
+                               path=out_dir / "morphology.png")
+    plot.plot_run_signals(result, pressure_scale=gd, phi0=packing.phi0, path=out_dir / "signals.png", title=title)
+    print(f"  {result.status} after {c.step} coupling steps, {int(c.flow.n_invaded)} pores invaded, "
+          f"t = {float(c.flow.time):.4g} s, {time.perf_counter() - t0:.0f} s wall")
+    print(f"  volume error {float(c.flow.volume_error()):.2e}; max grain displacement "
+          f"{evidence.max_grain_displacement:.2f} d; mean P* {evidence.mean_injection_pressure_star:.2f}")
+    print(f"  regime {label}: {REGIMES[label]}")
+    for r in reasons:
+        print(f"    - {r}")
+    print(f"  wrote {out_dir}/run.h5, checkpoint.h5, morphology.png, signals.png")
+    return 0
+
+
 def cmd_scenes(args) -> int:
     from jwet.scene import SCENE_NAMES, scene_by_name
 
@@ -93,6 +188,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figure", action="store_true", help="do not write the PNG picture")
     p.add_argument("-q", "--quiet", dest="verbose", action="store_false", help="no progress lines")
     p.set_defaults(func=cmd_pack)
+
+    r = sub.add_parser("run", help="inject into a packing to breakthrough: the coupled model; HDF5 and figures")
+    r.add_argument("--theta", type=float, default=120.0, help="contact angle through the invading fluid [deg]")
+    r.add_argument("--phi0", type=float, default=0.77, help="initial packing fraction (0.68 to 0.84)")
+    r.add_argument("--scene", default="tiny", help="a named scene (tiny: default, small, medium, paper) or TOML")
+    r.add_argument("--packing", help="an HDF5 packing file instead of making one")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--ca", type=float, default=0.5, help="capillary number Ca* (0.5 in the paper)")
+    r.add_argument("--invasions-per-step", type=int, default=1, help="pores invaded between grain relaxations")
+    r.add_argument("--max-steps", type=int, default=20000, help="cap on coupling steps")
+    r.add_argument("--frozen", action="store_true", help="hold the grains fixed (rigid flow model)")
+    r.add_argument("--checkpoint-every", type=int, default=50, help="coupling steps between checkpoints (0: end only)")
+    r.add_argument("--restart", help="continue from a checkpoint file")
+    r.add_argument("--out", help="output folder (default run_<scene>_theta<theta>_phi<phi0>)")
+    r.add_argument("-q", "--quiet", dest="verbose", action="store_false", help="no progress bar")
+    r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("scenes", help="list the named scenes")
     s.set_defaults(func=cmd_scenes)

@@ -111,3 +111,133 @@ def load_flow_result(path: str | Path) -> dict:
             for name, ds in f[g].items():
                 out[f"{g}/{name}"] = np.array(ds)
     return out
+
+
+# Checkpoint layout (jwet.coupling.checkpoint): /state/<name> arrays of state_arrays(),
+# /packing (as a packing file's /grains), attrs: kind = "checkpoint", scene, phi0, seed,
+# fluid (JSON), material (JSON), options (JSON of CouplingOptions).
+
+
+def _options_to_json(options) -> str:
+    import dataclasses
+
+    return json.dumps(dataclasses.asdict(options))
+
+
+def _options_from_json(text: str):
+    from jwet.coupling.simulate import CouplingOptions
+    from jwet.flow.interface import FlowOptions
+    from jwet.flow.pressure import SolverOptions
+
+    d = json.loads(text)
+    flow = d.pop("flow")
+    solver = flow.pop("solver")
+    return CouplingOptions(**d, flow=FlowOptions(**flow, solver=SolverOptions(**solver)))
+
+
+def save_checkpoint(path: str | Path, coupled, packing: Packing, options) -> Path:
+    """Write a restartable checkpoint of a coupled run (:mod:`jwet.coupling.checkpoint`)."""
+    import dataclasses
+
+    from jwet.coupling.checkpoint import state_arrays
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        f.attrs["kind"] = "checkpoint"
+        f.attrs["jwet_version"] = jwet.__version__
+        f.attrs["scene"] = json.dumps(packing.scene.to_dict())
+        f.attrs["phi0"] = packing.phi0
+        f.attrs["seed"] = packing.seed
+        f.attrs["info"] = json.dumps(packing.info)
+        f.attrs["fluid"] = json.dumps({k.name: float(getattr(coupled.fluid, k.name))
+                                       for k in dataclasses.fields(coupled.fluid)})
+        f.attrs["material"] = json.dumps({k.name: float(getattr(coupled.material, k.name))
+                                          for k in dataclasses.fields(coupled.material)})
+        f.attrs["options"] = _options_to_json(options)
+        g = f.create_group("grains")
+        g.create_dataset("position", data=np.asarray(packing.positions))
+        g.create_dataset("radius", data=np.asarray(packing.radii))
+        s = f.create_group("state")
+        for name, arr in state_arrays(coupled).items():
+            s.create_dataset(name, data=arr)
+    tmp.replace(path)
+    return path
+
+
+def load_checkpoint(path: str | Path):
+    """Read a checkpoint: returns (coupled, packing, fluid, material, options)."""
+    import jax.numpy as jnp
+
+    from jwet.coupling.checkpoint import restore_state
+    from jwet.flow.interface import FluidProperties
+    from jwet.params import GrainMaterial
+
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("kind") != "checkpoint":
+            raise ValueError(f"{path} is not a jwet checkpoint (kind = {f.attrs.get('kind')!r})")
+        packing = Packing(positions=np.array(f["grains/position"]), radii=np.array(f["grains/radius"]),
+                          scene=scene_from_dict(json.loads(f.attrs["scene"])), phi0=float(f.attrs["phi0"]),
+                          seed=int(f.attrs["seed"]), info=json.loads(f.attrs["info"]))
+        fluid = FluidProperties(**{k: jnp.asarray(v) for k, v in json.loads(f.attrs["fluid"]).items()})
+        material = GrainMaterial(**json.loads(f.attrs["material"]))
+        options = _options_from_json(f.attrs["options"])
+        arrays = {}
+        f["state"].visititems(lambda name, obj: arrays.__setitem__(name, np.array(obj))
+                              if isinstance(obj, h5py.Dataset) else None)
+    return restore_state(arrays, packing, fluid, material, options), packing, fluid, material, options
+
+
+def save_simulation(path: str | Path, result, packing: Packing, info: dict | None = None) -> Path:
+    """Write a coupled run (:class:`jwet.coupling.simulate.SimulationResult`) to HDF5.
+
+    Layout: /steps/* per coupling step (time, inlet_pressure, n_invaded, relax_steps,
+    unbalanced_ratio, max_displacement, volume_error); /measures/* (step, time, phi_outside,
+    phi_invaded, cavity_radius, tau_max, pressure_grains, contact_number); /snapshots/
+    {positions (M,N,2), pore_states (M,P), pore_triangles (M,P,3,2)}; /flow/{time,
+    inlet_pressure} per flow step; /events/{time, kind}; /grains as a packing file; attrs:
+    kind = "simulation", status, contact_angle, injection_rate, phi0, scene, info (JSON).
+    """
+    from jwet.flow.interface import EVENT_NAMES
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    c = result.final
+    with h5py.File(path, "w") as f:
+        f.attrs["kind"] = "simulation"
+        f.attrs["jwet_version"] = jwet.__version__
+        f.attrs["status"] = result.status
+        f.attrs["contact_angle"] = float(c.fluid.contact_angle)
+        f.attrs["injection_rate"] = float(c.fluid.injection_rate)
+        f.attrs["phi0"] = packing.phi0
+        f.attrs["seed"] = packing.seed
+        f.attrs["scene"] = json.dumps(packing.scene.to_dict())
+        f.attrs["info"] = json.dumps(info or {})
+        g = f.create_group("grains")
+        g.create_dataset("position", data=np.asarray(packing.positions)).attrs["units"] = "m"
+        g.create_dataset("radius", data=np.asarray(packing.radii)).attrs["units"] = "m"
+        units = {"time": "s", "inlet_pressure": "Pa", "n_invaded": "1", "relax_steps": "1", "unbalanced_ratio": "1",
+                 "max_displacement": "m", "volume_error": "1"}
+        s = f.create_group("steps")
+        for k, u in units.items():
+            s.create_dataset(k, data=np.asarray(getattr(result, k))).attrs["units"] = u
+        m = f.create_group("measures")
+        for k, src, u in (("step", "measure_step", "1"), ("time", "measure_time", "s"),
+                          ("phi_outside", "phi_outside", "1"), ("phi_invaded", "phi_invaded", "1"),
+                          ("cavity_radius", "cavity_radius", "m"), ("cavity_area", "cavity_area", "m^2"),
+                          ("tau_max", "tau_max", "Pa"),
+                          ("pressure_grains", "pressure_grains", "Pa"), ("contact_number", "contact_number", "1")):
+            m.create_dataset(k, data=np.asarray(getattr(result, src))).attrs["units"] = u
+        sn = f.create_group("snapshots")
+        sn.create_dataset("positions", data=result.positions, compression="gzip").attrs["units"] = "m"
+        sn.create_dataset("pore_states", data=result.pore_states, compression="gzip")
+        sn.create_dataset("pore_triangles", data=result.pore_triangles, compression="gzip").attrs["units"] = "m"
+        fl = f.create_group("flow")
+        fl.create_dataset("time", data=result.flow_time).attrs["units"] = "s"
+        fl.create_dataset("inlet_pressure", data=result.flow_inlet_pressure).attrs["units"] = "Pa"
+        ev = f.create_group("events")
+        ev.attrs["kind_names"] = json.dumps({int(k): v for k, v in EVENT_NAMES.items()})
+        ev.create_dataset("time", data=result.event_time).attrs["units"] = "s"
+        ev.create_dataset("kind", data=result.event_kind)
+    return path

@@ -108,3 +108,31 @@ def plot_injection_pressure(series: dict, *, pressure_scale: float = 13e-3 / 300
     ax.legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def plot_run_signals(result, *, pressure_scale: float = 13e-3 / 300e-6, phi0=None, path=None, title: str = ""):
+    """The paper's Fig. 2 signals of a coupled run: P*_inj(t) and φ(t) (outside the cavity,
+    and inside the interface), with the mean contact number Z(t)."""
+    fig, axes = plt.subplots(3, 1, figsize=(6.4, 6.4), dpi=150, sharex=True)
+    ax = axes[0]
+    ax.plot(result.flow_time, result.flow_inlet_pressure / pressure_scale, lw=0.6, color="tab:blue",
+            drawstyle="steps-post", label="flow steps")
+    ax.plot(result.time, result.inlet_pressure / pressure_scale, ".", ms=2, color="k", label="coupling steps")
+    ax.axhline(0.0, color="0.5", lw=0.5)
+    ax.set_ylabel(r"$P^*_{inj}$")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    ax.plot(result.measure_time, result.phi_outside, "-o", ms=2, label="outside the cavity")
+    ax.plot(result.measure_time, result.phi_invaded, "-s", ms=2, label="inside the interface")
+    if phi0 is not None:
+        ax.axhline(phi0, color="0.5", lw=0.5, ls="--", label=r"$\phi_0$")
+    ax.set_ylabel(r"$\phi$")
+    ax.legend(fontsize=7)
+    ax = axes[2]
+    ax.plot(result.measure_time, result.contact_number, "-o", ms=2, color="tab:green")
+    ax.set_ylabel("Z")
+    ax.set_xlabel("time [s]")
+    if title:
+        axes[0].set_title(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -49,3 +49,28 @@ def test_x64_is_checked_not_flipped():
         require_x64(np.float32)  # an explicit float32 request passes
     finally:
         jax.config.update("jax_enable_x64", True)
+
+
+def test_run_writes_records_figures_and_a_regime(tmp_path, capsys, tiny_packings):
+    """`jwet run` on a given packing, capped at 3 coupling steps: run.h5 (steps, measures,
+    snapshots), a checkpoint that restarts, both figures, and a regime printed."""
+    import h5py
+
+    pk_path = io.save_packing(tmp_path / "pk.h5", tiny_packings[0.84])
+    out = tmp_path / "run"
+    assert main(["run", "--theta", "120", "--packing", str(pk_path), "--max-steps", "3", "--out", str(out), "-q"]) == 0
+    text = capsys.readouterr().out
+    assert "regime" in text and "coupling steps" in text
+    for name in ("run.h5", "checkpoint.h5", "morphology.png", "signals.png"):
+        assert (out / name).stat().st_size > 0
+    with h5py.File(out / "run.h5") as f:
+        assert f.attrs["kind"] == "simulation"
+        assert f["steps/inlet_pressure"].shape == (3,)
+        assert f["snapshots/positions"].shape[1:] == (tiny_packings[0.84].n_grains, 2)
+    assert main(["run", "--restart", str(out / "checkpoint.h5"), "--max-steps", "4", "--out", str(out), "-q"]) == 0
+    assert "after 4 coupling steps" in capsys.readouterr().out
+
+
+def test_run_bad_angle_is_a_clear_error(capsys):
+    assert main(["run", "--theta", "200"]) == 2
+    assert "theta" in capsys.readouterr().err

@@ -27,7 +27,10 @@ Quasi-static staggered scheme. One *coupling step* k:
    fronts cannot take is kept as ``excess_volume`` and reported). Re-triangulation when
    :func:`jwet.network.needs_retriangulation` fires, with the volume-conserving remap
    (:mod:`jwet.network.remap`) of the invaded fractions onto the new pores.
-5. The capillary tables are recomputed on the moved grains (thresholds move with them).
+5. The capillary tables are recomputed on the moved grains (thresholds move with them):
+   the pores the front can reach in the next advance (:func:`reachable_pores`; the others,
+   stale or, after a re-triangulation, belonging to old pores, are refreshed before the
+   front gets there: a pore becomes a front only next to an invaded one).
 
 Frozen grains (``CouplingOptions(frozen=True)``) skip 2–5 and reproduce the rigid flow
 model exactly. Everything per step is pure JAX except the triangulation (host, Qhull) and
@@ -37,6 +40,7 @@ the loop itself, which checks the error codes between the jitted pieces.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time as _time
 from dataclasses import dataclass, field
 
@@ -51,6 +55,7 @@ from jwet.config import require_x64
 from jwet.coupling.fluid_forces import pressure_forces
 from jwet.coupling.rigid_network import flow_network
 from jwet.flow import interface as fi
+from jwet.flow.driver import member_tables, stack_fluids
 from jwet.flow import trapping as tr
 from jwet.grains import dynamics as dyn
 from jwet.network import needs_retriangulation, network_geometry, network_spec, triangulate
@@ -118,6 +123,7 @@ class Coupled:
     cavity_fill_volume: float = 0.0
     excess_volume: float = 0.0
     timings: dict = field(default_factory=dict)
+    load: object = None
 
     def _tick(self, name, t0):
         t1 = _time.perf_counter()
@@ -133,10 +139,13 @@ class SimulationResult:
 
     Per coupling step (K,): ``time``, ``inlet_pressure``, ``n_invaded``, ``relax_steps``,
     ``unbalanced_ratio``, ``max_displacement`` [m], ``volume_error``.
-    Per measure (M,): ``measure_step``, ``measure_time``, ``phi_outside`` (φ outside the
-    cavity), ``cavity_radius`` [m], ``tau_max``, ``pressure_grains`` (mean of P = tr σ over
-    the non-rattler grains) [Pa], ``contact_number``, ``positions`` (M, N, 2),
-    ``pore_state`` snapshots (list, the network changes size never but topology may).
+    Per measure (M,): ``measure_step``, ``measure_time``, ``phi_outside`` (φ in the annulus
+    from one diameter beyond the grain-free cavity to one diameter inside the rim),
+    ``phi_invaded`` (1 − void/cell area over the invaded pores: φ inside the interface),
+    ``cavity_radius`` [m], ``cavity_area`` [m²] (:func:`measures`), ``tau_max``,
+    ``pressure_grains`` (means over the grains of τ_max and P = tr σ) [Pa], ``contact_number`` Z, ``positions`` (M, N, 2),
+    ``pore_states`` (M, P) and ``pore_triangles`` (M, P, 3, 2) occupancy snapshots (the
+    topology may change between them; the capacities do not).
     Flow series of all steps: ``flow_time``, ``flow_inlet_pressure``; events ``event_*``.
     """
 
@@ -150,12 +159,15 @@ class SimulationResult:
     measure_step: np.ndarray
     measure_time: np.ndarray
     phi_outside: np.ndarray
+    phi_invaded: np.ndarray
     cavity_radius: np.ndarray
+    cavity_area: np.ndarray
     tau_max: np.ndarray
     pressure_grains: np.ndarray
     contact_number: np.ndarray
     positions: np.ndarray
-    pore_states: list
+    pore_states: np.ndarray
+    pore_triangles: np.ndarray
     flow_time: np.ndarray
     flow_inlet_pressure: np.ndarray
     event_time: np.ndarray
@@ -179,6 +191,29 @@ def grain_facing_pressure(net, tables, st: fi.FlowState, previous) -> jax.Array:
     return jnp.where(st.pore_state == tr.TRAPPED, previous, pressure)
 
 
+def reachable_pores(net, st: fi.FlowState, options: CouplingOptions) -> np.ndarray:
+    """Pores within ``invasions_per_step + 1`` throats of the invaded cluster (the front and
+    the pores it can reach in one flow advance): the rows whose thresholds must follow the
+    grains before the next advance. Padded to one fixed capacity per network (the power of
+    two ≥ P/4: one compilation) by repeating the first id; all pores when more are reachable."""
+    inv = net.invasion
+    p = net.n_pores
+    nb = np.asarray(inv.neighbors)
+    state = np.asarray(st.pore_state)
+    mask = np.asarray(inv.pore_mask)
+    reach = (state == tr.INVADED) | (state == tr.FRONT) | (np.asarray(inv.pore_inlet) & mask)
+    for _ in range(options.invasions_per_step + 1):
+        grow = np.any((nb >= 0) & reach[np.clip(nb, 0, p - 1)], axis=1)
+        reach = reach | (grow & mask)
+    ids = np.flatnonzero(reach & mask & (state != tr.INVADED) & (state != tr.TRAPPED))
+    if ids.size == 0:
+        ids = np.array([0])
+    k = min(1 << int(np.ceil(np.log2(max(p // 4, 64)))), p)
+    if ids.size > k:
+        return np.arange(p, dtype=np.int32)
+    return np.concatenate([ids, np.full(k - ids.size, ids[0])]).astype(np.int32)
+
+
 def cavity_radius(positions, radii) -> float:
     """Radius of the largest grain-free disk round the port centre, min_i(|x_i| − R_i) [m]."""
     r = np.linalg.norm(np.asarray(positions), axis=1) - np.asarray(radii)
@@ -186,22 +221,34 @@ def cavity_radius(positions, radii) -> float:
 
 
 def measures(c: Coupled) -> dict:
-    """τ_max, P, Z (non-rattlers) and φ outside the cavity of the current grain state."""
+    """Measures of the current state: τ_max, P (means over all grains of the per-grain
+    Love–Weber stress) [Pa], Z (mean contacts per grain, walls included), φ outside the
+    cavity, φ inside the interface, and the cavity: its inscribed radius min_i(|x_i| − R_i)
+    and its area, the port plus the void of the invaded pores that have the port's ghost
+    vertex as a corner (the fan of pores round the port, which grows as grains are pushed
+    away) [m²]."""
     _, _, pairs, walls = dyn.contacts_now(c.dem, c.grain_state, c.grains, c.material)
     sigma = an_stress.grain_stress(pairs, walls, c.grains.radius, c.grains.active)
+    active = c.grains.active
+    tau = an_stress.region_mean(an_stress.max_shear_stress(sigma), active)
+    prs = an_stress.region_mean(an_stress.pressure(sigma), active)
     idx = c.grain_state.neighbors.idx
-    ratt = an_contacts.rattlers(pairs, walls, idx, c.grains.active)
-    keep = c.grains.active & ~ratt
-    tau = an_stress.region_mean(an_stress.max_shear_stress(sigma), keep)
-    prs = an_stress.region_mean(an_stress.pressure(sigma), keep)
-    z = an_contacts.mean_contact_number(pairs, walls, idx, c.grains.active, exclude_rattlers=True)
+    z = an_contacts.mean_contact_number(pairs, walls, idx, active)
     pos = np.asarray(c.grain_state.position)
     rad = np.asarray(c.grains.radius)
     r_c = cavity_radius(pos, rad)
     d = c.scene.mean_diameter
     lo, hi = max(r_c, c.scene.inner_radius) + d, c.scene.outer_radius - d
     phi = float(packing_fraction_window(jnp.asarray(pos), jnp.asarray(rad), lo, hi)) if hi > lo else float("nan")
-    return dict(tau_max=float(tau), pressure=float(prs), contact_number=float(z), phi_outside=phi, cavity_radius=r_c)
+    state = np.asarray(c.flow.pore_state)
+    inv = (state == tr.INVADED) & np.asarray(c.net.invasion.pore_mask)
+    cell = np.abs(np.asarray(c.geometry.pore_cell_area))
+    void = np.asarray(c.geometry.pore_area)
+    phi_in = float(1.0 - void[inv].sum() / cell[inv].sum()) if inv.any() else float("nan")
+    fan = np.any(np.asarray(c.topology.pore_vertices) == c.spec.n_grains, axis=1)
+    cav_area = float(void[inv & fan].sum() + np.pi * c.scene.inner_radius ** 2)
+    return dict(tau_max=float(tau), pressure=float(prs), contact_number=float(z), phi_outside=phi,
+                phi_invaded=phi_in, cavity_radius=r_c, cavity_area=cav_area)
 
 
 def _rebuild_network(c: Coupled, positions):
@@ -270,17 +317,22 @@ def _state_from_fractions(net, frac, st: fi.FlowState, offset: float = 0.0) -> f
 def _pay_volume_change(st: fi.FlowState, old_vol, new_vol, rate):
     """Keep Σ v + Σ_invaded V = Q t after the pore volumes change (module docstring, step 4).
 
-    Growth ΔV_inv > 0 of the invaded pores is taken from the front pores in proportion to
-    their invaded volume; what they cannot give is filled by the next injected fluid: the
-    clock advances by (remainder)/Q with nothing else moving. A shrinkage is pushed into
-    the fronts' free room; what does not fit is returned as ``excess`` (kept in the ledger
-    and reported: the volume check then shows it). Returns (state, paid by injection, excess).
+    Growth of the invaded pores is taken from the front pores in proportion to their
+    invaded volume; what they cannot give is filled by the next injected fluid (the clock
+    advances by the remainder/Q with nothing else moving). Invading fluid pushed out — the
+    invaded pores shrink, or a front pore shrinks below the volume it holds (grains dragged
+    into the invading fluid) — goes into the free room of the front pores in proportion to
+    it; what does not fit is returned as ``excess`` (kept in the ledger and reported: the
+    volume check then shows it). Returns (state, paid by injection, excess).
     """
     state = np.asarray(st.pore_state)
     invaded = state == tr.INVADED
+    front = state == tr.FRONT
     d_inv = float(np.sum(np.where(invaded, new_vol - old_vol, 0.0)))
     v = np.asarray(st.front_volume).copy()
-    front = state == tr.FRONT
+    over = np.where(front, np.maximum(v - new_vol, 0.0), 0.0)      # fronts now holding more than they can
+    v = v - over
+    surplus = float(over.sum()) + max(-d_inv, 0.0)
     from_injection, excess = 0.0, 0.0
     if d_inv > 0:
         avail = float(np.sum(np.where(front, np.maximum(v, 0.0), 0.0)))
@@ -288,12 +340,12 @@ def _pay_volume_change(st: fi.FlowState, old_vol, new_vol, rate):
         if avail > 0:
             v = np.where(front, v - np.maximum(v, 0.0) * (take / avail), v)
         from_injection = d_inv - take
-    elif d_inv < 0:
+    if surplus > 0:
         room = np.where(front, np.maximum(new_vol - v, 0.0), 0.0)
-        give = min(-d_inv, float(room.sum()))
+        give = min(surplus, float(room.sum()))
         if room.sum() > 0:
             v = v + room * (give / room.sum())
-        excess = -d_inv - give
+        excess = surplus - give
     invaded_volume = float(np.sum(np.where(invaded, new_vol, 0.0))) + excess
     dt = from_injection / float(rate)
     st = fi.FlowState(**{**st.__dict__, "front_volume": jnp.asarray(v),
@@ -307,21 +359,31 @@ def _pay_volume_change(st: fi.FlowState, old_vol, new_vol, rate):
 
 
 def init_coupled(packing, fluid: fi.FluidProperties, material: GrainMaterial | None = None,
-                 options: CouplingOptions = CouplingOptions()) -> Coupled:
-    """A coupled run at rest on ``packing``: DEM state, network, tables, flow state."""
+                 options: CouplingOptions = CouplingOptions(), *, share_grains_with: Coupled | None = None) -> Coupled:
+    """A coupled run at rest on ``packing``: DEM state, network, tables, flow state.
+
+    ``share_grains_with``: another run on the same packing whose DEM system and neighbour
+    list (static functions, capacity) this one reuses, so that their states stack (batches).
+    """
     require_x64()
     scene = packing.scene
     material = (GrainMaterial() if material is None else material).as_arrays()
     grains = packing.grains()
-    dem = dyn.dem_for_scene(scene, packing.n_grains, n_parked=0)
+    if share_grains_with is None:
+        dem = dyn.dem_for_scene(scene, packing.n_grains, n_parked=0)
+        gstate = dyn.init_state(dem, packing.positions, grains, material)
+    else:
+        dem = share_grains_with.dem
+        gstate = dyn.init_state(dem, packing.positions, grains, material,
+                                neighbors=share_grains_with.grain_state.neighbors)
     dt = dyn.default_time_step(grains, material)
-    gstate = dyn.init_state(dem, packing.positions, grains, material)
     spec = network_spec(scene, packing.n_grains)
     pos = np.asarray(packing.positions)
     topo = triangulate(pos, packing.radii, spec)
     geom = network_geometry(topo, pos, packing.radii, spec)
     net = flow_network(topo, geom, pos, packing.radii, spec)
-    tables = fi.pore_tables(net, fluid, options.flow)
+    # the driver's compiled table body, so that frozen runs equal the rigid driver's runs
+    tables = jax.tree.map(lambda a: a[0], member_tables(net, stack_fluids([fluid]), options.flow))
     st = fi.init_flow(net)
     return Coupled(scene=scene, material=material, fluid=fluid, dem=dem, grains=grains, dt=dt, spec=spec,
                    topology=topo, geometry=geom, net=net, tables=tables, grain_state=gstate, flow=st,
@@ -337,23 +399,39 @@ def coupled_step(c: Coupled, options: CouplingOptions):
     st, rec = fi.flow_chunk(c.net, c.tables, c.fluid, c.flow, n_steps=options.max_flow_steps,
                             options=options.flow, max_invaded=c.flow.n_invaded + options.invasions_per_step)
     jax.block_until_ready(st)
-    t = c._tick("flow", t)
+    c._tick("flow", t)
+    if not _after_flow(c, st, options):
+        return c, rec, None
+    t = _time.perf_counter()
+    gstate, res = dyn.relax(c.dem, c.grain_state, c.grains, c.material, c.dt, tolerance=options.relax_tolerance,
+                            max_steps=max(options.max_relax_steps, 1), chunk=options.relax_chunk,
+                            external_force=c.load, check_dt=False)
+    c._tick("relax", t)
+    _after_relax(c, gstate, res, options)
+    return c, rec, res
+
+
+def _after_flow(c: Coupled, st: fi.FlowState, options: CouplingOptions) -> bool:
+    """Take the flow's new state; compute the grain loads. False when the grains stay put."""
+    t = _time.perf_counter()
     c.flow = st
     c.pore_pressure = grain_facing_pressure(c.net, c.tables, st, c.pore_pressure)
     c.step += 1
     if options.frozen or int(st.status) != fi.RUNNING:
-        return c, rec, None
-    pos = c.grain_state.position
-    force = pressure_forces(c.topology, None, c.pore_pressure, c.spec, positions=pos, radii=c.grains.radius)
-    t = c._tick("forces", t)
-    gstate, res = dyn.relax(c.dem, c.grain_state, c.grains, c.material, c.dt, tolerance=options.relax_tolerance,
-                            max_steps=max(options.max_relax_steps, 1), chunk=options.relax_chunk,
-                            external_force=force, check_dt=False)
+        return False
+    c.load = pressure_forces(c.topology, None, c.pore_pressure, c.spec, positions=c.grain_state.position,
+                             radii=c.grains.radius)
+    c._tick("forces", t)
+    return True
+
+
+def _after_relax(c: Coupled, gstate, res, options: CouplingOptions) -> None:
+    """Take the relaxed grains; geometry, volume balance, re-triangulation, tables."""
     if res.outcome == dyn.RelaxOutcome.FAILED:
         raise SimulationError(f"grain relaxation failed at coupling step {c.step}: {res.message}")
     c.grain_state = gstate
     c.relax_steps = res.steps
-    t = c._tick("relax", t)
+    t = _time.perf_counter()
     new_pos = np.asarray(gstate.position)
     radii = np.asarray(c.grains.radius)
     old_vol = np.asarray(c.net.pore_volume)
@@ -361,7 +439,7 @@ def coupled_step(c: Coupled, options: CouplingOptions):
     net_here = flow_network(c.topology, geom_here, new_pos, radii, c.spec)
     st, paid, excess = _pay_volume_change(c.flow, old_vol, np.asarray(net_here.pore_volume),
                                           c.fluid.injection_rate)
-    c.topology, c.geometry, c.net, c.flow = c.topology, geom_here, net_here, st
+    c.geometry, c.net, c.flow = geom_here, net_here, st
     c.cavity_fill_volume += paid
     c.excess_volume += excess
     t = c._tick("geometry", t)
@@ -371,10 +449,11 @@ def coupled_step(c: Coupled, options: CouplingOptions):
         c.pore_pressure = _remap_pressure(c, topo, new_pos)
         c.topology, c.geometry, c.net, c.flow = topo, geom, net, st
         t = c._tick("retriangulation", t)
-    c.tables = fi.pore_tables(c.net, c.fluid, options.flow)
+    # after a re-triangulation the old rows belong to other pores; only the reachable rows
+    # are read before they are refreshed again, so the same partial refresh serves
+    c.tables = fi.refresh_tables(c.net, c.fluid, c.tables, reachable_pores(c.net, c.flow, options), options.flow)
     jax.block_until_ready(c.tables)
     c._tick("tables", t)
-    return c, rec, res
 
 
 def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None = None,
@@ -388,9 +467,9 @@ def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None 
     c = init_coupled(packing, fluid, material, options) if state is None else state
     rows = {k: [] for k in ("time", "inlet_pressure", "n_invaded", "relax_steps", "unbalanced_ratio",
                             "max_displacement", "volume_error")}
-    meas = {k: [] for k in ("measure_step", "measure_time", "phi_outside", "cavity_radius", "tau_max",
+    meas = {k: [] for k in ("measure_step", "measure_time", "phi_outside", "phi_invaded", "cavity_radius", "cavity_area", "tau_max",
                             "pressure_grains", "contact_number", "positions")}
-    pore_states, flow_t, flow_p, ev_t, ev_k = [], [], [], [], []
+    pore_states, pore_triangles, flow_t, flow_p, ev_t, ev_k = [], [], [], [], [], []
     t0 = _time.perf_counter()
 
     def measure():
@@ -398,12 +477,15 @@ def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None 
         meas["measure_step"].append(c.step)
         meas["measure_time"].append(float(c.flow.time))
         meas["phi_outside"].append(m["phi_outside"])
+        meas["phi_invaded"].append(m["phi_invaded"])
         meas["cavity_radius"].append(m["cavity_radius"])
+        meas["cavity_area"].append(m["cavity_area"])
         meas["tau_max"].append(m["tau_max"])
         meas["pressure_grains"].append(m["pressure"])
         meas["contact_number"].append(m["contact_number"])
         meas["positions"].append(np.asarray(c.grain_state.position))
         pore_states.append(np.asarray(c.flow.pore_state))
+        pore_triangles.append(np.asarray(c.net.invasion.centres))
 
     measure()
     status = "running"
@@ -441,10 +523,202 @@ def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None 
     measure()
     cat = lambda v: np.concatenate(v) if v else np.zeros(0)  # noqa: E731
     return SimulationResult(**{k: np.asarray(v) for k, v in rows.items()},
-                            **{k: np.asarray(v) for k, v in meas.items()}, pore_states=pore_states,
+                            **{k: np.asarray(v) for k, v in meas.items()}, pore_states=np.asarray(pore_states),
+                            pore_triangles=np.asarray(pore_triangles),
                             flow_time=cat(flow_t), flow_inlet_pressure=cat(flow_p), event_time=cat(ev_t),
                             event_kind=cat(ev_k), status=status, wall_time=_time.perf_counter() - t0, final=c)
 
 
 def with_options(options: CouplingOptions, **changes) -> CouplingOptions:
     return dataclasses.replace(options, **changes)
+
+
+def regime_thresholds(scene):
+    """The classifier's thresholds for ``scene``: the paper-scale cavity criterion (5 port
+    areas) capped at 15 % of the cell area in cells too small for it (the tiny scene: 3.75
+    port areas), so that a cavity can count as expanded before the front reaches the rim."""
+    from jwet.analysis.regimes import RegimeThresholds
+
+    cell = (scene.outer_radius / scene.inner_radius) ** 2
+    return RegimeThresholds(cavity_area_ratio=min(5.0, 0.15 * cell))
+
+
+def regime_evidence(result: SimulationResult, packing, gamma=13e-3):
+    """The measured quantities of :class:`jwet.analysis.regimes.RegimeEvidence` of a run.
+
+    Displacements over all grains in units of d; P* = P_inj/(γ/d) over the coupling steps
+    (mean weighted by duration); cavity area (port + invaded port-fan pores) over the
+    port area at the end (see :func:`measures`); Δφ the change
+    of φ outside the cavity (φ inside the interface minus φ0 when the mean P* < 0, as the
+    paper measures capillary compaction); box-counting dimension of the invaded pores.
+    """
+    from jwet.analysis.patterns import box_counting_dimension
+    from jwet.analysis.regimes import RegimeEvidence
+
+    scene = packing.scene
+    d = scene.mean_diameter
+    c = result.final
+    disp = np.linalg.norm(np.asarray(c.grain_state.position) - c.initial_positions, axis=1) / d
+    t = np.concatenate([[0.0], result.time])
+    w = np.diff(t)
+    p_star = result.inlet_pressure / (gamma / d)
+    mean_p = float(np.sum(p_star * w) / max(np.sum(w), 1e-300)) if p_star.size else float("nan")
+    if mean_p < 0 and np.isfinite(result.phi_invaded[-1]):
+        dphi = float(result.phi_invaded[-1] - packing.phi0)
+    else:
+        dphi = float(result.phi_outside[-1] - result.phi_outside[0])
+    state = np.asarray(c.flow.pore_state)
+    inv = (state == tr.INVADED) & np.asarray(c.net.invasion.pore_mask)
+    try:
+        dim = float(box_counting_dimension(np.asarray(c.net.pore_coords),
+                                           np.abs(np.asarray(c.geometry.pore_cell_area)), inv)[0])
+    except ValueError:
+        dim = float("nan")
+    return RegimeEvidence(
+        max_grain_displacement=float(disp.max()), median_grain_displacement=float(np.median(disp)),
+        min_injection_pressure_star=float(p_star.min()), final_injection_pressure_star=float(p_star[-1]),
+        mean_injection_pressure_star=mean_p,
+        cavity_area_ratio=float(result.cavity_area[-1] / (np.pi * scene.inner_radius ** 2)),
+        packing_density_change=dphi, fractal_dimension=dim,
+        contact_angle_deg=float(c.fluid.contact_angle))
+
+
+# --------------------------------------------------------------------------------------
+# batches: several fluids (e.g. θ) on one packing, the jitted pieces batched
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *a: jnp.stack(a), *trees)
+
+
+def _unstack(tree, n):
+    return [jax.tree.map(lambda a, i=i: a[i], tree) for i in range(n)]
+
+
+@functools.lru_cache(maxsize=None)
+def _batched_flow_chunk(n_steps: int, options: fi.FlowOptions):
+    return jax.jit(jax.vmap(lambda net, tb, fl, st, cap: fi.flow_chunk(net, tb, fl, st, n_steps=n_steps,
+                                                                         options=options, max_invaded=cap)))
+
+
+def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial | None = None,
+                   options: CouplingOptions = CouplingOptions(), *, progress=None) -> list[SimulationResult]:
+    """Several members (a stacked :class:`FluidProperties`, e.g. a θ sweep) on one packing.
+
+    The flow advance of all running members is one vmapped ``flow_chunk``, their relaxation
+    one :func:`jwet.grains.batch.batch_relax` (per-member stopping, one shared neighbour
+    capacity); the per-member host parts (geometry gather, volume balance, triangulation)
+    and the capillary tables (``lax.map``, see :mod:`jwet.flow.driver`) run member by
+    member. A member that stops (breakthrough or failure) keeps its state and reports; the
+    others go on. Returns one :class:`SimulationResult` per member.
+    """
+    from jwet.grains.batch import batch_relax
+
+    n = int(np.shape(fluids.contact_angle)[0])
+    fluid_i = lambda i: jax.tree.map(lambda a: a[i], fluids)  # noqa: E731
+    first = init_coupled(packing, fluid_i(0), material, options)
+    members = [first] + [init_coupled(packing, fluid_i(i), material, options, share_grains_with=first)
+                         for i in range(1, n)]
+    runs = [_BatchRecorder(m) for m in members]
+    chunk = _batched_flow_chunk(options.max_flow_steps, options.flow)
+    t0 = _time.perf_counter()
+    while True:
+        live = [i for i, r in enumerate(runs) if r.status == "running" and r.c.step < options.max_coupling_steps]
+        if not live:
+            break
+        cs = [runs[i].c for i in live]
+        t = _time.perf_counter()
+        st, rec = chunk(_stack([c.net for c in cs]), _stack([c.tables for c in cs]), _stack([c.fluid for c in cs]),
+                        _stack([c.flow for c in cs]),
+                        jnp.asarray([int(c.flow.n_invaded) + options.invasions_per_step for c in cs]))
+        jax.block_until_ready(st)
+        dt_flow = (_time.perf_counter() - t) / len(cs)
+        moving = []
+        for k, (i, c) in enumerate(zip(live, cs)):
+            c.timings["flow"] = c.timings.get("flow", 0.0) + dt_flow
+            if _after_flow(c, jax.tree.map(lambda a, k=k: a[k], st), options):
+                moving.append((i, c))
+            runs[i].recorded_flow(jax.tree.map(lambda a, k=k: a[k], rec))
+        if moving:
+            t = _time.perf_counter()
+            gs = _stack([c.grain_state for _, c in moving])
+            mats = _stack([c.material for _, c in moving])
+            grains = _stack([c.grains for _, c in moving])
+            loads = jnp.stack([c.load for _, c in moving])
+            gs, results = batch_relax(moving[0][1].dem, gs, grains, mats, moving[0][1].dt,
+                                      tolerance=options.relax_tolerance, max_steps=max(options.max_relax_steps, 1),
+                                      chunk=options.relax_chunk, external_force=loads)
+            dt_relax = (_time.perf_counter() - t) / len(moving)
+            for (i, c), g, res in zip(moving, _unstack(gs, len(moving)), results):
+                c.timings["relax"] = c.timings.get("relax", 0.0) + dt_relax
+                _after_relax(c, g, res, options)
+        for i in live:
+            runs[i].recorded_step(None)
+            if progress is not None:
+                progress(runs[i].c)
+    wall = _time.perf_counter() - t0
+    return [r.result(wall) for r in runs]
+
+
+class _BatchRecorder:
+    """The per-member records of :func:`simulate_batch` (same fields as :func:`simulate`)."""
+
+    def __init__(self, c: Coupled):
+        self.c = c
+        self.status = "running"
+        self.rows = {k: [] for k in ("time", "inlet_pressure", "n_invaded", "relax_steps", "unbalanced_ratio",
+                                     "max_displacement", "volume_error")}
+        self.flow_t, self.flow_p, self.ev_t, self.ev_k = [], [], [], []
+        self.meas = {k: [] for k in ("measure_step", "measure_time", "phi_outside", "phi_invaded", "cavity_radius",
+                                     "cavity_area", "tau_max", "pressure_grains", "contact_number", "positions")}
+        self.pore_states, self.pore_triangles = [], []
+        self.measure()
+
+    def measure(self):
+        c = self.c
+        m = measures(c)
+        for k, v in (("measure_step", c.step), ("measure_time", float(c.flow.time)),
+                     ("phi_outside", m["phi_outside"]), ("phi_invaded", m["phi_invaded"]),
+                     ("cavity_radius", m["cavity_radius"]), ("cavity_area", m["cavity_area"]),
+                     ("tau_max", m["tau_max"]), ("pressure_grains", m["pressure"]),
+                     ("contact_number", m["contact_number"]), ("positions", np.asarray(c.grain_state.position))):
+            self.meas[k].append(v)
+        self.pore_states.append(np.asarray(c.flow.pore_state))
+        self.pore_triangles.append(np.asarray(c.net.invasion.centres))
+
+    def recorded_flow(self, rec):
+        n, e = int(rec.n_records), int(rec.n_events)
+        self.flow_t.append(np.asarray(rec.time)[:n])
+        self.flow_p.append(np.asarray(rec.inlet_pressure)[:n])
+        self.ev_t.append(np.asarray(rec.event_time)[:e])
+        self.ev_k.append(np.asarray(rec.event_kind)[:e])
+
+    def recorded_step(self, _):
+        c = self.c
+        disp = np.linalg.norm(np.asarray(c.grain_state.position) - c.initial_positions, axis=1).max()
+        self.rows["time"].append(float(c.flow.time))
+        self.rows["inlet_pressure"].append(float(c.flow.inlet_pressure))
+        self.rows["n_invaded"].append(int(c.flow.n_invaded))
+        self.rows["relax_steps"].append(c.relax_steps)
+        self.rows["unbalanced_ratio"].append(float(c.grain_state.unbalanced_ratio))
+        self.rows["max_displacement"].append(float(disp))
+        self.rows["volume_error"].append(float(c.flow.volume_error()))
+        fstat = int(c.flow.status)
+        if fstat == fi.BREAKTHROUGH:
+            self.status = "breakthrough"
+        elif fstat == fi.FAILED:
+            self.status = f"failed: {fi.describe_error(int(c.flow.error))}"
+        elif c.step % 5 == 0:
+            self.measure()
+
+    def result(self, wall) -> SimulationResult:
+        self.measure()
+        if self.status == "running":
+            self.status = "coupling-step cap reached"
+        cat = lambda v: np.concatenate(v) if v else np.zeros(0)  # noqa: E731
+        return SimulationResult(**{k: np.asarray(v) for k, v in self.rows.items()},
+                                **{k: np.asarray(v) for k, v in self.meas.items()},
+                                pore_states=np.asarray(self.pore_states), pore_triangles=np.asarray(self.pore_triangles),
+                                flow_time=cat(self.flow_t), flow_inlet_pressure=cat(self.flow_p),
+                                event_time=cat(self.ev_t), event_kind=cat(self.ev_k), status=self.status,
+                                wall_time=wall, final=self.c)

@@ -253,6 +253,12 @@ def _arc(ci, ri, cj, rj, fr: _Frame, kap, c, s, theta):
     bi = _atan2(sbi, cbi)
     bj = _atan2(sbj, cbj)
     phi = bi + bj + 2.0 * theta - jnp.pi
+    # β_i, β_j ∈ (−π, π]: at the branch cut a rounding-level sign of sin β flips one of them
+    # by 2π (seen as capacitor volumes that changed with the compilation). The turning angle
+    # has the sign of κ and |Φ| < 2π: wrap it there.
+    two_pi = 2.0 * jnp.pi
+    phi = jnp.where((kap > 0) & (phi <= 0), phi + two_pi, jnp.where((kap > 0) & (phi > two_pi), phi - two_pi, phi))
+    phi = jnp.where((kap < 0) & (phi >= 0), phi - two_pi, jnp.where((kap < 0) & (phi < -two_pi), phi + two_pi, phi))
     return _Arc(bi, bj, pi, pj, tau, nrm, phi, h2, _cross(e, n))
 
 

@@ -12,6 +12,7 @@ call; a failing member stops alone and reports, the others go on.
 
 from __future__ import annotations
 
+import functools
 import time as _time
 from dataclasses import dataclass, field
 
@@ -116,7 +117,7 @@ def run_interface(net: fi.FlowNetwork, fluid: fi.FluidProperties, options: fi.Fl
       raise_on_error: raise :class:`FlowError` on a failed run (default) or return it.
     """
     require_x64()
-    tables = fi.pore_tables(net, fluid, options)
+    tables = jax.tree.map(lambda a: a[0], member_tables(net, stack_fluids([fluid]), options))
     st = fi.init_flow(net) if state is None else state
     store = {f: [] for f in _STEP_FIELDS + _EVENT_FIELDS}
     t0 = _time.perf_counter()
@@ -138,9 +139,38 @@ def run_interface(net: fi.FlowNetwork, fluid: fi.FluidProperties, options: fi.Fl
     return res
 
 
+def member_tables(net: fi.FlowNetwork, fluids: fi.FluidProperties, options: fi.FlowOptions) -> fi.PoreTables:
+    """The capillary tables of stacked members, one member at a time (``lax.map``), padded
+    to at least two members so that one run and a batch use the same compiled code.
+
+    Why not vmap, nor a plain call for one run: the threshold and capacitor-volume search
+    is sensitive to rounding for a few (pore, set) entries (touch onsets, arcs at their
+    existence limit), and differently compiled versions of it (vmap over θ, a standalone
+    jit, a scan body) returned different values for 4–360 of 3300 entries on the tiny
+    scene (tests/flow/test_interface.py, strict xfail). Using one compiled body everywhere
+    makes batched runs equal sequential ones; the sensitivity itself is an open issue.
+    """
+    n = int(np.shape(fluids.contact_angle)[0])
+    padded = fluids if n >= 2 else jax.tree.map(lambda a: jax.numpy.concatenate([a, a]), fluids)
+    out = _member_tables_jit(net, padded, options)
+    return jax.tree.map(lambda a: a[:n], out)
+
+
+@functools.partial(jax.jit, static_argnames=("options",))
+def _member_tables_jit(net, fluids, options):
+    return jax.lax.map(lambda f: fi.pore_tables(net, f, options), fluids)
+
+
 def stack_fluids(fluids) -> fi.FluidProperties:
     """Stack a list of :class:`FluidProperties` along a new leading axis (for vmap)."""
     return jax.tree.map(lambda *xs: jax.numpy.stack(xs), *fluids)
+
+
+@functools.lru_cache(maxsize=None)
+def _batched_chunk(chunk_steps: int, options: fi.FlowOptions):
+    """One jitted, vmapped flow chunk per (chunk size, options): compiled once per shape."""
+    return jax.jit(jax.vmap(lambda net, tb, fl, s: fi.flow_chunk(net, tb, fl, s, n_steps=chunk_steps, options=options),
+                            in_axes=(None, 0, 0, 0)))
 
 
 def run_interface_batch(net: fi.FlowNetwork, fluids: fi.FluidProperties, options: fi.FlowOptions = fi.FlowOptions(),
@@ -151,9 +181,9 @@ def run_interface_batch(net: fi.FlowNetwork, fluids: fi.FluidProperties, options
     carries its own status and error."""
     require_x64()
     n = int(np.shape(fluids.contact_angle)[0])
-    tables = jax.vmap(lambda f: fi.pore_tables(net, f, options))(fluids)
+    tables = member_tables(net, fluids, options)
     st = jax.vmap(lambda _: fi.init_flow(net))(np.arange(n))
-    chunk = jax.jit(jax.vmap(lambda tb, fl, s: fi.flow_chunk(net, tb, fl, s, n_steps=chunk_steps, options=options)))
+    chunk = _batched_chunk(chunk_steps, options)
     stores = [{f: [] for f in _STEP_FIELDS + _EVENT_FIELDS} for _ in range(n)]
     t0 = _time.perf_counter()
     chunk_times = []
@@ -163,7 +193,7 @@ def run_interface_batch(net: fi.FlowNetwork, fluids: fi.FluidProperties, options
         if not np.any((status == fi.RUNNING) & (steps < max_steps)):
             break
         tc = _time.perf_counter()
-        st, rec = chunk(tables, fluids, st)
+        st, rec = chunk(net, tables, fluids, st)
         jax.block_until_ready(st)
         chunk_times.append(_time.perf_counter() - tc)
         for i in range(n):

@@ -243,7 +243,10 @@ def pore_tables(net: FlowNetwork, fluid: FluidProperties, options: FlowOptions =
     bits = jnp.asarray(np.array([[(s >> m) & 1 for m in range(3)] for s in range(8)], bool))
     men_open = bits[None] & ~inv.closed[:, None, :]
     chargeable = finite & (kappa > 0)
-    vc = cap.capacitor_volume(inv.centres[:, None], inv.radii[:, None], theta, men_open,
+    p = inv.centres.shape[0]
+    # explicit broadcast (see quasistatic.threshold_table: the implicit one miscompiled)
+    vc = cap.capacitor_volume(jnp.broadcast_to(inv.centres[:, None], (p, 8, 3, 2)),
+                              jnp.broadcast_to(inv.radii[:, None], (p, 8, 3)), theta, men_open,
                               jnp.where(chargeable, kappa, 0.0), h)
     vol = net.pore_volume[:, None]
     vc = jnp.where(jnp.isfinite(vc), vc, 0.0)
@@ -256,6 +259,35 @@ def pore_tables(net: FlowNetwork, fluid: FluidProperties, options: FlowOptions =
     pfill = jnp.where(finite, jnp.minimum(pb, pe), pb)
     return PoreTables(kappa=kappa, kind=table.kind, entry_pressure=pe, fill_pressure=pfill,
                       capacitor_volume=vc, battery=p0)
+
+
+def _pore_rows(net: FlowNetwork, pores) -> FlowNetwork:
+    """The sub-network of the pores ``pores`` (per-pore fields gathered; throats untouched),
+    enough for :func:`pore_tables`."""
+    inv = net.invasion
+    take = lambda a: a[pores]  # noqa: E731
+    sub_inv = InvasionNetwork(centres=take(inv.centres), radii=take(inv.radii), neighbors=take(inv.neighbors),
+                              closed=take(inv.closed), floor_width=take(inv.floor_width),
+                              pore_mask=take(inv.pore_mask), pore_inlet=take(inv.pore_inlet),
+                              pore_outlet=take(inv.pore_outlet), throat_conns=inv.throat_conns,
+                              throat_mask=inv.throat_mask, inner_radius=inv.inner_radius, gap=inv.gap)
+    return FlowNetwork(invasion=sub_inv, transmissivity=net.transmissivity, pore_volume=take(net.pore_volume),
+                       pore_coords=take(net.pore_coords), inscribed_radius=take(net.inscribed_radius),
+                       pore_volume_rate=take(net.pore_volume_rate))
+
+
+@functools.partial(jax.jit, static_argnames=("options",))
+def refresh_tables(net: FlowNetwork, fluid: FluidProperties, tables: PoreTables, pores,
+                   options: FlowOptions = FlowOptions()) -> PoreTables:
+    """:func:`pore_tables` recomputed for the pores ``pores`` only ((K,) int ids, repeats
+    allowed), the other rows kept: after the grains move, only the pores the front can
+    reach before the next update need new thresholds (the coupling picks them)."""
+    sub = pore_tables(_pore_rows(net, pores), fluid, options)
+    put = lambda full, part: full.at[pores].set(part)  # noqa: E731
+    return PoreTables(kappa=put(tables.kappa, sub.kappa), kind=put(tables.kind, sub.kind),
+                      entry_pressure=put(tables.entry_pressure, sub.entry_pressure),
+                      fill_pressure=put(tables.fill_pressure, sub.fill_pressure),
+                      capacitor_volume=put(tables.capacitor_volume, sub.capacitor_volume), battery=sub.battery)
 
 
 # --------------------------------------------------------------------------------------
@@ -458,7 +490,11 @@ def _evaluate(net, laws, fluid, st, dt, options, roles) -> _Eval:
         release = pinned & (drive > 0)
         disconnected = (sol.error & ps.ERR_INLET_DISCONNECTED) != 0
         cand = jnp.where(disconnected, jnp.zeros_like(pinned), (pinned | pin) & ~release)
-        return (pinned, cand, sol.pressure, q, v_new, sol.error)
+        # CG at its iteration cap is accepted when the true mass-balance residual is below
+        # 1e-9 Q (ill-conditioned circuits: pores squeezed by grains, huge conductance ratios)
+        stalled = ((sol.error & ps.ERR_NOT_CONVERGED) != 0) & (sol.residual <= 1e-9 * fluid.injection_rate)
+        code = jnp.where(stalled, sol.error & ~ps.ERR_NOT_CONVERGED, sol.error)
+        return (pinned, cand, sol.pressure, q, v_new, code)
 
     def cond(c):
         it, (pinned, cand, *_) = c

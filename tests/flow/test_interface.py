@@ -1,0 +1,407 @@
+"""Moving-capacitor dynamics (jwet.flow.interface, jwet.flow.driver) on the tiny DEM packs.
+
+Checked, measured on the tiny scene (R_out 2.5 mm, 413 pores at φ0 = 0.68):
+
+* fluid volume is conserved to round-off over whole runs and at every step;
+* burst-only at Ca* → 0 reproduces invasion percolation with trapping (ip_reference.py):
+  pore for pore, except the order *inside the tie group of the inlet pores*;
+* drainage (140°) vs imbibition (46°): more pores invaded and more compact in imbibition;
+* stick-slip at low Ca*, a smooth pressure at high Ca*; P_inj falls with θ;
+* vmap over θ equals the sequential runs (drainage; imbibition: a known divergence);
+* implicit capacitors are stable where explicit ones oscillate;
+* a cut-off or singular network gives a FlowError, not garbage;
+* the event log is consistent (one FILLED per invaded pore, ordered times, kinds by θ).
+
+γ/d = 13e-3 / 300e-6 Pa is the pressure scale.
+"""
+
+import dataclasses
+
+import jax.numpy as jnp
+import jax
+import numpy as np
+import pytest
+from ip_reference import invasion_percolation, network_thresholds
+
+from jwet.coupling.rigid_network import rigid_flow_network
+from jwet.flow import capillary as cap
+from jwet.flow import driver
+from jwet.flow import interface as fi
+from jwet.flow import trapping as tr
+
+GAMMA_D = 13e-3 / 300e-6          # pressure scale γ/d [Pa]
+DEFAULT = fi.FlowOptions()
+BURST = fi.FlowOptions(events="burst")
+EXPLICIT = fi.FlowOptions(scheme="explicit")
+CA_QS = 1e-4                      # the "Ca → 0" runs (1e-3 already gives the same order)
+
+
+@pytest.fixture(scope="module")
+def nets(tiny_packings):
+    """{φ: (FlowNetwork, (spec, topo, geom), packing)} on both tiny packs."""
+    return {phi: (*rigid_flow_network(pk.positions, pk.radii, pk.scene), pk) for phi, pk in tiny_packings.items()}
+
+
+@pytest.fixture(scope="module")
+def ca05(nets):
+    """Default options, Ca* = 0.5, tiny 0.68, θ = 140, 90, 46: {θ: FlowResult}."""
+    net, _, pk = nets[0.68]
+    q = fi.rate_for_capillary_number(0.5, pk.scene)
+    return {t: driver.run_interface(net, fi.paper_fluids(t, q), DEFAULT) for t in (140.0, 90.0, 46.0)}
+
+
+def mean_pressure(res):
+    """Time average of P_inj, each step's value weighted by the step's duration."""
+    dt = np.diff(np.r_[0.0, res.time])
+    return float(np.sum(res.inlet_pressure * dt) / res.time[-1])
+
+
+# --------------------------------------------------------------------------------------
+# 1. volume
+
+
+@pytest.mark.parametrize("theta", [140.0, 46.0])
+def test_volume_conserved(ca05, theta):
+    """Σ v + invaded volume = Q t to round-off, at the end and after every step.
+
+    The increments of v are Δt × the meniscus fluxes of one solve, so the balance holds to
+    the solve's residual: measured 2.6e-12 (140°) and 2.0e-13 (46°) at the end, at most
+    1.9e-11 over the steps (the first steps, Q t smallest). 1e-9 leaves the ε/Ca growth of
+    MODEL_NOTES §5 room but would catch a lost pore volume (≳ 1e-3 of Q t here).
+    """
+    res = ca05[theta]
+    assert res.status == fi.BREAKTHROUGH, res.message
+    assert abs(res.volume_error()) < 1e-9
+    held = res.front_volume + res.invaded_volume
+    rel = np.abs(res.injected_volume - held) / res.injected_volume
+    print(theta, "end", res.volume_error(), "max over steps", rel.max())
+    assert np.all(np.isfinite(rel)) and rel.max() < 1e-9
+
+
+# --------------------------------------------------------------------------------------
+# 2. Ca → 0, burst only: invasion percolation
+
+
+def _compare_with_ip(nets, phi, theta):
+    net, (spec, topo, geom), pk = nets[phi]
+    q = fi.rate_for_capillary_number(CA_QS, pk.scene)
+    res = driver.run_interface(net, fi.paper_fluids(theta, q), BURST)
+    a, b, kap, inlet, outlet = network_thresholds(spec, topo, geom, pk.positions, pk.radii, theta)
+    ref = invasion_percolation(spec.max_pores, a, b, kap, inlet, outlet, 1.0 / spec.inner_radius)
+    filled = res.event_pore[res.event_kind == fi.FILLED]
+    order = np.asarray(ref["order"])
+    n_in = len(inlet)
+    mism = np.flatnonzero(filled[: len(order)] != order[: len(filled)])
+    print(phi, theta, "n", len(filled), len(order), "first raw mismatch", mism[:1], "inlet pores", n_in,
+          "volume error", res.volume_error())
+    assert res.status == fi.BREAKTHROUGH and ref["status"] == "breakthrough"
+    assert len(filled) == len(order)
+    # the inlet pores all enter at κ_in = 1/R_in: a tie broken by pore id in the reference,
+    # by the charging dynamics (volumes, conductances) here; they fill first, as a set
+    assert set(filled[:n_in]) == set(order[:n_in]) == set(inlet.tolist())
+    np.testing.assert_array_equal(filled[n_in:], order[n_in:])
+    trapped = set(np.flatnonzero(res.final.pore_state == tr.TRAPPED).tolist())
+    assert trapped == ref["trapped"] & set(np.flatnonzero(np.asarray(net.invasion.pore_mask)).tolist())
+
+
+@pytest.mark.parametrize("theta", [140.0, 110.0])
+def test_quasistatic_limit_is_invasion_percolation(nets, theta):
+    """Burst-only at Ca* = 1e-4 fills the pores in the invasion-percolation order.
+
+    At Ca → 0 the invading pressure is uniform and the front pore of lowest P_e fires first,
+    so after the inlet pores the order must equal the heap order of ip_reference pore for
+    pore (no tolerance: an order). Measured on tiny 0.68 (and 0.84, slow test) at 1e-3,
+    1e-4 and 1e-5: identical after the inlet tie group; the inlet pores (9 at 0.68, all
+    at κ_in = 1/R_in) fill first in a dynamic order (e.g. 46, 378, 190, 380, 120, ... vs
+    46, 120, 121, 190, ... by id). Trapped sets equal. (Volume error grows like ε/Ca:
+    5e-9 at 1e-4, 3.5e-8 at 1e-5, not asserted here.)
+    """
+    _compare_with_ip(nets, 0.68, theta)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta", [140.0, 110.0])
+def test_quasistatic_limit_dense_pack(nets, theta):
+    """As above on the dense pack (0.84; another network shape: a recompilation)."""
+    _compare_with_ip(nets, 0.84, theta)
+
+
+# --------------------------------------------------------------------------------------
+# 3. drainage vs imbibition
+
+
+def compactness(net, invaded, r_in):
+    """(Σ invaded pore area + π R_in²) / (π r_max²), r_max the farthest invaded reach."""
+    h = float(net.invasion.gap)
+    pts = np.asarray(net.pore_coords)[invaded]
+    area = np.asarray(net.pore_volume)[invaded] / h
+    reach = np.hypot(pts[:, 0], pts[:, 1]) + np.sqrt(area / np.pi)
+    r_max = max(r_in, reach.max())
+    return (area.sum() + np.pi * r_in**2) / (np.pi * r_max**2)
+
+
+def test_drainage_vs_imbibition(nets, ca05):
+    """Imbibition (46°) invades more pores and more compactly than drainage (140°).
+
+    Measured at Ca* 0.5 on tiny 0.68 at breakthrough: 86 vs 47 pores invaded; compactness
+    (own formula = patterns.front_roughness) 0.105 vs 0.092; trapped pores 0 at both
+    (3 at 90°): the tiny cell is 8 d across and breakthrough comes before any cluster is
+    cut off, so trapping is asserted as drainage ≥ imbibition only. The box-counting
+    dimension of jwet.analysis.patterns cannot be fitted on this cell (1–2 box sizes in its
+    default range): not used. Margins: pores ×1.4 (measured ×1.83), compactness ×1.05
+    (measured ×1.14).
+    """
+    net, (spec, _, _), pk = nets[0.68]
+    r_in = float(spec.inner_radius)
+    d, i = ca05[140.0].final.pore_state, ca05[46.0].final.pore_state
+    n_d, n_i = int(np.sum(d == tr.INVADED)), int(np.sum(i == tr.INVADED))
+    t_d, t_i = int(np.sum(d == tr.TRAPPED)), int(np.sum(i == tr.TRAPPED))
+    c_d, c_i = compactness(net, d == tr.INVADED, r_in), compactness(net, i == tr.INVADED, r_in)
+    try:
+        from jwet.analysis import patterns as pt
+        h = float(net.invasion.gap)
+        fr = pt.front_roughness(np.asarray(net.pore_coords), np.asarray(net.pore_volume) / h, d == tr.INVADED,
+                                r_in, float(pk.scene.outer_radius))
+        np.testing.assert_allclose(fr.compactness, c_d, rtol=1e-9)
+        print("trapped fraction", pt.trapped_fraction(d), pt.trapped_fraction(i))
+    except ImportError:
+        pass
+    print("invaded", n_d, n_i, "trapped", t_d, t_i, "compactness", c_d, c_i)
+    assert n_i > 1.4 * n_d
+    assert c_i > 1.05 * c_d
+    assert t_d >= t_i
+
+
+# --------------------------------------------------------------------------------------
+# 4. stick-slip
+
+
+def drop_measures(res):
+    """(Σ of the step-to-step pressure drops, largest drop) / mean P_inj."""
+    d = np.diff(res.inlet_pressure)
+    drops = -d[d < 0]
+    pm = mean_pressure(res)
+    return drops.sum() / pm, drops.max() / pm
+
+
+def test_stick_slip_low_ca_smooth_high_ca(nets):
+    """θ = 140°: a sawtooth at Ca* = 0.005, a smooth viscous signal at Ca* = 50.
+
+    Measures (relative to the time-averaged P_inj): Σ drops 38.7 at 0.005 vs 1.71 at 50;
+    largest drop 2.73 (13.1 γ/d, of order γ/w) vs 0.064. (Drops / total variation is no
+    measure: 0.50 vs 0.79, since at high Ca P_inj falls steadily as the viscous defending
+    path shortens.) Asserted with factor-2 margins and a ratio: Σ drops > 15 vs < 4, largest
+    > 1 vs < 0.2, largest drop at low Ca > 5 γ/d.
+    """
+    net, _, pk = nets[0.68]
+    out = {}
+    for ca in (0.005, 50.0):
+        res = driver.run_interface(net, fi.paper_fluids(140.0, fi.rate_for_capillary_number(ca, pk.scene)), DEFAULT)
+        assert res.status == fi.BREAKTHROUGH, res.message
+        out[ca] = drop_measures(res) + (np.max(-np.diff(res.inlet_pressure)) / GAMMA_D,)
+    print("(sum drops/mean, max drop/mean, max drop/(γ/d))", out)
+    assert out[0.005][0] > 15 and out[50.0][0] < 4
+    assert out[0.005][1] > 1 and out[50.0][1] < 0.2
+    assert out[0.005][2] > 5
+
+
+# --------------------------------------------------------------------------------------
+# 5. pressure vs θ
+
+
+def test_injection_pressure_falls_with_theta(ca05):
+    """Time-averaged P_inj at Ca* 0.5: 6.12, 3.32, −0.43 γ/d at 140°, 90°, 46° (measured).
+
+    Decreasing in θ with margins of ≥ 1 γ/d between neighbours (measured 2.8 and 3.7), and
+    negative at 46° (the battery −2γcosθ/h and the in-plane laws pull the fluid in).
+    """
+    pm = [mean_pressure(ca05[t]) / GAMMA_D for t in (140.0, 90.0, 46.0)]
+    print("mean P_inj / (γ/d):", pm)
+    assert pm[0] > pm[1] + 1.0 > pm[2] + 2.0
+    assert pm[2] < 0
+
+
+# --------------------------------------------------------------------------------------
+# 6. vmap over θ
+
+
+@pytest.fixture(scope="module")
+def batch(nets, ca05):
+    net, _, pk = nets[0.68]
+    q = fi.rate_for_capillary_number(0.5, pk.scene)
+    return driver.run_interface_batch(net, driver.stack_fluids([fi.paper_fluids(t, q) for t in (140.0, 46.0)]))
+
+
+def test_vmap_equals_sequential_drainage(batch, ca05):
+    """Lane 140° of run_interface_batch((140°, 46°)) equals run_interface(140°).
+
+    Same events (pores, kinds) and step count; P_inj within 1e-6 relative: measured 3.9e-9
+    relative (1.2e-6 Pa absolute), times 1.6e-9 relative: the CG of a batched evaluation
+    sums in another order. (Batch: ~35–45 s with its compilation, hence slow.)
+    """
+    b, s = batch[0], ca05[140.0]
+    assert b.status == s.status == fi.BREAKTHROUGH
+    np.testing.assert_array_equal(b.event_pore, s.event_pore)
+    np.testing.assert_array_equal(b.event_kind, s.event_kind)
+    np.testing.assert_allclose(b.inlet_pressure, s.inlet_pressure, rtol=1e-6)
+    np.testing.assert_allclose(b.time, s.time, rtol=1e-6)
+
+
+def test_vmap_equals_sequential_imbibition(batch, ca05):
+    """Lane 46° equals run_interface(46°). This once failed (233 vs 263 events): the cause was
+    not the solve but the capillary tables, which under a vmap over θ gave other touch onsets
+    for 4 of 3300 (pore, set) entries; run_interface_batch now builds them member by member
+    (lax.map). Same tolerance as at 140° (CG round-off only)."""
+    b, s = batch[1], ca05[46.0]
+    np.testing.assert_array_equal(b.event_pore, s.event_pore)
+    np.testing.assert_allclose(b.inlet_pressure, s.inlet_pressure, rtol=1e-6)
+
+
+@pytest.mark.xfail(strict=True, reason="known issue: vmap over θ of the (P, 8) threshold search differs from "
+                   "the unbatched call on CPU (jax 0.10.1); run_interface_batch uses lax.map instead")
+def test_threshold_table_vmap_over_theta(nets):
+    """Records the known discrepancy: jax.vmap over θ of pore_tables on the tiny 0.68 network
+    gives κ different from the unbatched call (by 3.5e3 1/m at pore 196, set 1: −7768 against
+    −4306, both touch events) while lax.map and a 10-pore slice agree. Strict xfail: when a
+    jax/capillary fix makes them equal, this test fails and the lax.map work-around in
+    jwet.flow.driver can go."""
+    net, _, pk = nets[0.68]
+    fl = fi.paper_fluids(46.0, 1e-10)
+    one = fi.pore_tables(net, fl, DEFAULT)
+    two = jax.vmap(lambda f: fi.pore_tables(net, f, DEFAULT))(driver.stack_fluids([fl, fl]))
+    a, b = np.asarray(one.kappa), np.asarray(two.kappa)[0]
+    np.testing.assert_array_equal(np.where(np.isfinite(a), a, 0.0), np.where(np.isfinite(b), b, 0.0))
+
+
+# --------------------------------------------------------------------------------------
+# 7. implicit vs explicit capacitors
+
+
+def test_implicit_stable_where_explicit_fails(nets):
+    """advance_fixed at a large fixed Δt from the initial state (inlet pores charging).
+
+    Explicit capacitors (jump frozen at v^n) need Δt < C/G_eff. C = v_c/(P_e − P_0) from the
+    tables; G of the pore's meniscus throats. At the first Δt = factor × min C/G (factor
+    5, 50, 500, 5000) where explicit v goes negative or falls back (oscillates), backward Euler
+    must stay ≥ 0 and rise monotonically over 12 steps (advance_fixed has no events, so v
+    may pass v_c: no upper bound is asserted).
+    """
+    net, _, pk = nets[0.68]
+    fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    tables = fi.pore_tables(net, fluid, DEFAULT)
+    st0 = fi.init_flow(net)
+    ids = np.arange(net.n_pores)
+    front = np.flatnonzero(np.asarray(st0.pore_state) == tr.FRONT)
+    s = np.asarray(st0.meniscus_set)
+    vc = np.asarray(tables.capacitor_volume)[ids, s][front]
+    pe = np.asarray(tables.entry_pressure)[ids, s][front]
+    c = vc / (pe - float(tables.battery))
+    # meniscus throats of the front pores: the throats to the inlet node (P)
+    conns = np.asarray(net.invasion.throat_conns)
+    k = np.asarray(net.transmissivity)
+    eta = 0.5 * (float(fluid.viscosity_invading) + float(fluid.viscosity_defending))
+    g = np.array([k[((conns[:, 0] == f) & (conns[:, 1] == net.n_pores)) | ((conns[:, 1] == f) & (conns[:, 0] == net.n_pores))].sum()
+                  for f in front]) / eta
+    tau = c / g
+    j = int(np.argmin(tau))
+    print("front", front, "C/G [s]", tau)
+
+    def march(opt, dt, n=12):
+        tb = fi.pore_tables(net, fluid, opt)
+        st, v = st0, []
+        for _ in range(n):
+            st = fi.advance_fixed(net, tb, fluid, st, dt, opt)
+            v.append(np.asarray(st.front_volume)[front])
+        return np.array(v) / vc                # v / v_c per step (n, n_front)
+
+    def unstable(v):   # negative volume, or v falls back by > 5 % v_c while Q charges it
+        return not np.all(np.isfinite(v)) or v.min() < -0.05 or np.any(np.diff(v, axis=0) < -0.05)
+
+    # G of the meniscus throat alone overestimates the conductance a capacitor sees (the
+    # defending network is in series), so Δt = 5 C/G is still stable (measured): scan up.
+    for factor in (5.0, 50.0, 500.0, 5000.0):
+        dt = factor * tau[j]
+        exp = march(EXPLICIT, dt)
+        if unstable(exp):
+            break
+    imp = march(DEFAULT, dt)
+    print("factor", factor, "dt", dt, "explicit v/vc (stiffest):", exp[:, j], "min/max", exp.min(), exp.max())
+    print("implicit v/vc (stiffest):", imp[:, j], "min/max", imp.min(), imp.max())
+    assert unstable(exp), "explicit never went unstable"
+    assert np.all(np.isfinite(imp)) and imp.min() > -1e-9
+    assert np.all(np.diff(imp, axis=0) >= -1e-12)
+
+
+# --------------------------------------------------------------------------------------
+# 8. errors
+
+
+def _outlet_throats(net):
+    c = np.asarray(net.invasion.throat_conns)
+    return (c[:, 0] == net.n_pores + 1) | (c[:, 1] == net.n_pores + 1)
+
+
+def test_cut_outlet_is_a_trapped_front(nets):
+    """Outlet throats masked off: every pore is trapped at once; a FlowError names it, and
+    with raise_on_error=False the result is FAILED with the bit set and finite records."""
+    net, _, pk = nets[0.68]
+    out = _outlet_throats(net)
+    inv = dataclasses.replace(net.invasion, throat_mask=net.invasion.throat_mask & ~jnp.asarray(out))
+    cut = dataclasses.replace(net, invasion=inv)
+    fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    with pytest.raises(driver.FlowError, match="trapped|singular"):
+        driver.run_interface(cut, fluid, DEFAULT)
+    res = driver.run_interface(cut, fluid, DEFAULT, raise_on_error=False)
+    print(res.message, "steps", len(res.time), "P", res.inlet_pressure)
+    assert res.status == fi.FAILED
+    assert res.error & (fi.ERR_TRAPPED_FRONT | fi.ERR_SINGULAR)
+    for f in ("time", "inlet_pressure", "injected_volume", "front_volume", "invaded_volume", "event_time"):
+        assert not np.any(np.isnan(getattr(res, f))), f
+
+
+def test_zero_outlet_transmissivity_is_singular(nets):
+    """k = 0 on every outlet throat, topology intact (nothing trapped): the inlet has no
+    conducting path to the rim → ERR_SINGULAR and a FlowError saying 'singular'."""
+    net, _, pk = nets[0.68]
+    out = jnp.asarray(_outlet_throats(net))
+    sing = dataclasses.replace(net, transmissivity=jnp.where(out, 0.0, net.transmissivity))
+    fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    assert not np.any(np.asarray(fi.init_flow(sing).pore_state) == tr.TRAPPED)
+    with pytest.raises(driver.FlowError, match="singular"):
+        driver.run_interface(sing, fluid, DEFAULT)
+    res = driver.run_interface(sing, fluid, DEFAULT, raise_on_error=False)
+    print(res.message)
+    assert res.status == fi.FAILED and res.error & fi.ERR_SINGULAR
+    assert not np.any(np.isnan(res.inlet_pressure))
+
+
+# --------------------------------------------------------------------------------------
+# 9. events
+
+
+def test_event_log(ca05):
+    """Event log at Ca* 0.5 (140° vs 46°).
+
+    Measured kinds at 140°: burst 25, touch 13, inlet 9, filled 47, pinned 1; at 46°: burst 1,
+    touch 54, overlap 26, inlet 5, filled 86, pinned 91. Asserted: bursts present in
+    drainage; the touch+overlap share of the threshold events larger at 46° (0.34 vs 0.99);
+    every invaded pore has exactly one FILLED event and nothing else does; event and step
+    times non-decreasing; P_inj finite.
+    """
+    share = {}
+    for theta in (140.0, 90.0, 46.0):
+        res = ca05[theta]
+        k = res.event_kind
+        print(theta, {fi.EVENT_NAMES[x]: int(np.sum(k == x)) for x in np.unique(k)})
+        filled = res.event_pore[k == fi.FILLED]
+        invaded = np.flatnonzero(res.final.pore_state == tr.INVADED)
+        assert len(filled) == len(set(filled.tolist()))
+        assert set(filled.tolist()) == set(invaded.tolist())
+        assert np.all(np.isfinite(res.invasion_time[invaded]))
+        assert np.all(np.diff(res.event_time) >= 0) and np.all(np.diff(res.time) > 0)
+        assert np.all(np.isfinite(res.inlet_pressure)) and np.all(np.isfinite(res.event_pressure))
+        thr = np.isin(k, [cap.BURST, cap.TOUCH, cap.OVERLAP])
+        share[theta] = np.sum(np.isin(k, [cap.TOUCH, cap.OVERLAP])) / np.sum(thr)
+    assert np.sum(ca05[140.0].event_kind == cap.BURST) > 0.5 * np.sum(
+        np.isin(ca05[140.0].event_kind, [cap.BURST, cap.TOUCH, cap.OVERLAP]))
+    assert share[46.0] > share[140.0] + 0.3, share
