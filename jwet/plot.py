@@ -13,6 +13,18 @@ from matplotlib.collections import PatchCollection  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 
+def _cell_axes(ax, scene, mm=1e3):
+    """The two walls, equal axes in mm, limits just past the rim."""
+    for r_wall in (scene.inner_radius, scene.outer_radius):
+        ax.add_patch(Circle((0, 0), r_wall * mm, fill=False, color="0.3", linewidth=1.0))
+    lim = scene.outer_radius * mm * 1.03
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+
+
 def plot_packing(positions, radii, scene, *, values=None, label: str = "", title: str = "", path=None,
                  cmap: str = "viridis", vmin=None, vmax=None):
     """Grains as disks in the annulus, coloured by ``values`` (default: diameter in µm)."""
@@ -27,14 +39,7 @@ def plot_packing(positions, radii, scene, *, values=None, label: str = "", title
     coll.set_array(np.asarray(values))
     coll.set_clim(vmin, vmax)
     ax.add_collection(coll)
-    for r_wall in (scene.inner_radius, scene.outer_radius):
-        ax.add_patch(Circle((0, 0), r_wall * mm, fill=False, color="0.3", linewidth=1.0))
-    lim = scene.outer_radius * mm * 1.03
-    ax.set_xlim(-lim, lim)
-    ax.set_ylim(-lim, lim)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [mm]")
-    ax.set_ylabel("y [mm]")
+    _cell_axes(ax, scene)
     if title:
         ax.set_title(title, fontsize=10)
     fig.colorbar(coll, ax=ax, label=label, shrink=0.85)
@@ -79,14 +84,7 @@ def plot_invasion_pattern(positions, radii, scene, pore_triangles, pore_state, *
     ax.add_collection(PolyCollection(tri[state == 1], facecolor="tab:cyan", edgecolor="none", alpha=0.6))
     disks = [Circle((x * mm, y * mm), r * mm) for (x, y), r in zip(np.asarray(positions), np.asarray(radii))]
     ax.add_collection(PatchCollection(disks, facecolor="white", edgecolor="k", linewidth=0.15))
-    for r_wall in (scene.inner_radius, scene.outer_radius):
-        ax.add_patch(Circle((0, 0), r_wall * mm, fill=False, color="0.3", linewidth=1.0))
-    lim = scene.outer_radius * mm * 1.03
-    ax.set_xlim(-lim, lim)
-    ax.set_ylim(-lim, lim)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [mm]")
-    ax.set_ylabel("y [mm]")
+    _cell_axes(ax, scene)
     ax.set_title(title or "invaded (colour: time), front (cyan), trapped (grey)", fontsize=9)
     fig.tight_layout()
     return _save(fig, path)

@@ -39,7 +39,6 @@ the loop itself, which checks the error codes between the jitted pieces.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import time as _time
 from dataclasses import dataclass, field
@@ -463,74 +462,24 @@ def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None 
 
     ``progress(c)`` is called after every coupling step; ``checkpoint(c)`` too (the caller
     decides when to write one, :func:`jwet.io.save_checkpoint`). ``state`` continues a run.
+    Raises :class:`SimulationError` when the flow or the grains fail.
     """
     c = init_coupled(packing, fluid, material, options) if state is None else state
-    rows = {k: [] for k in ("time", "inlet_pressure", "n_invaded", "relax_steps", "unbalanced_ratio",
-                            "max_displacement", "volume_error")}
-    meas = {k: [] for k in ("measure_step", "measure_time", "phi_outside", "phi_invaded", "cavity_radius", "cavity_area", "tau_max",
-                            "pressure_grains", "contact_number", "positions")}
-    pore_states, pore_triangles, flow_t, flow_p, ev_t, ev_k = [], [], [], [], [], []
+    rec = _Recorder(c, options.measure_every)
     t0 = _time.perf_counter()
-
-    def measure():
-        m = measures(c)
-        meas["measure_step"].append(c.step)
-        meas["measure_time"].append(float(c.flow.time))
-        meas["phi_outside"].append(m["phi_outside"])
-        meas["phi_invaded"].append(m["phi_invaded"])
-        meas["cavity_radius"].append(m["cavity_radius"])
-        meas["cavity_area"].append(m["cavity_area"])
-        meas["tau_max"].append(m["tau_max"])
-        meas["pressure_grains"].append(m["pressure"])
-        meas["contact_number"].append(m["contact_number"])
-        meas["positions"].append(np.asarray(c.grain_state.position))
-        pore_states.append(np.asarray(c.flow.pore_state))
-        pore_triangles.append(np.asarray(c.net.invasion.centres))
-
-    measure()
-    status = "running"
     while c.step < options.max_coupling_steps:
-        c, rec, res = coupled_step(c, options)
-        n, e = int(rec.n_records), int(rec.n_events)
-        flow_t.append(np.asarray(rec.time)[:n])
-        flow_p.append(np.asarray(rec.inlet_pressure)[:n])
-        ev_t.append(np.asarray(rec.event_time)[:e])
-        ev_k.append(np.asarray(rec.event_kind)[:e])
-        disp = np.linalg.norm(np.asarray(c.grain_state.position) - c.initial_positions, axis=1).max()
-        rows["time"].append(float(c.flow.time))
-        rows["inlet_pressure"].append(float(c.flow.inlet_pressure))
-        rows["n_invaded"].append(int(c.flow.n_invaded))
-        rows["relax_steps"].append(0 if res is None else res.steps)
-        rows["unbalanced_ratio"].append(np.nan if res is None else res.unbalanced_ratio)
-        rows["max_displacement"].append(float(disp))
-        rows["volume_error"].append(float(c.flow.volume_error()))
+        c, flow_record, _ = coupled_step(c, options)
+        rec.recorded_flow(flow_record)
+        rec.recorded_step()
         if progress is not None:
             progress(c)
         if checkpoint is not None:
             checkpoint(c)
-        fstat = int(c.flow.status)
-        if fstat == fi.BREAKTHROUGH:
-            status = "breakthrough"
+        if rec.status == "breakthrough":
             break
-        if fstat == fi.FAILED:
-            measure()
-            raise SimulationError(f"two-phase flow failed at coupling step {c.step}: "
-                                  f"{fi.describe_error(int(c.flow.error))}")
-        if c.step % options.measure_every == 0:
-            measure()
-    else:
-        status = "coupling-step cap reached"
-    measure()
-    cat = lambda v: np.concatenate(v) if v else np.zeros(0)  # noqa: E731
-    return SimulationResult(**{k: np.asarray(v) for k, v in rows.items()},
-                            **{k: np.asarray(v) for k, v in meas.items()}, pore_states=np.asarray(pore_states),
-                            pore_triangles=np.asarray(pore_triangles),
-                            flow_time=cat(flow_t), flow_inlet_pressure=cat(flow_p), event_time=cat(ev_t),
-                            event_kind=cat(ev_k), status=status, wall_time=_time.perf_counter() - t0, final=c)
-
-
-def with_options(options: CouplingOptions, **changes) -> CouplingOptions:
-    return dataclasses.replace(options, **changes)
+        if rec.status != "running":
+            raise SimulationError(f"two-phase flow {rec.status} at coupling step {c.step}")
+    return rec.result(_time.perf_counter() - t0)
 
 
 def regime_thresholds(scene):
@@ -619,7 +568,7 @@ def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial 
     first = init_coupled(packing, fluid_i(0), material, options)
     members = [first] + [init_coupled(packing, fluid_i(i), material, options, share_grains_with=first)
                          for i in range(1, n)]
-    runs = [_BatchRecorder(m) for m in members]
+    runs = [_Recorder(m, options.measure_every) for m in members]
     chunk = _batched_flow_chunk(options.max_flow_steps, options.flow)
     t0 = _time.perf_counter()
     while True:
@@ -653,18 +602,19 @@ def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial 
                 c.timings["relax"] = c.timings.get("relax", 0.0) + dt_relax
                 _after_relax(c, g, res, options)
         for i in live:
-            runs[i].recorded_step(None)
+            runs[i].recorded_step()
             if progress is not None:
                 progress(runs[i].c)
     wall = _time.perf_counter() - t0
     return [r.result(wall) for r in runs]
 
 
-class _BatchRecorder:
-    """The per-member records of :func:`simulate_batch` (same fields as :func:`simulate`)."""
+class _Recorder:
+    """The records of one run (:func:`simulate`, and each member of :func:`simulate_batch`)."""
 
-    def __init__(self, c: Coupled):
+    def __init__(self, c: Coupled, measure_every: int = 5):
         self.c = c
+        self.measure_every = measure_every
         self.status = "running"
         self.rows = {k: [] for k in ("time", "inlet_pressure", "n_invaded", "relax_steps", "unbalanced_ratio",
                                      "max_displacement", "volume_error")}
@@ -693,7 +643,7 @@ class _BatchRecorder:
         self.ev_t.append(np.asarray(rec.event_time)[:e])
         self.ev_k.append(np.asarray(rec.event_kind)[:e])
 
-    def recorded_step(self, _):
+    def recorded_step(self):
         c = self.c
         disp = np.linalg.norm(np.asarray(c.grain_state.position) - c.initial_positions, axis=1).max()
         self.rows["time"].append(float(c.flow.time))
@@ -708,7 +658,7 @@ class _BatchRecorder:
             self.status = "breakthrough"
         elif fstat == fi.FAILED:
             self.status = f"failed: {fi.describe_error(int(c.flow.error))}"
-        elif c.step % 5 == 0:
+        elif c.step % self.measure_every == 0:
             self.measure()
 
     def result(self, wall) -> SimulationResult:
