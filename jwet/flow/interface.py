@@ -55,6 +55,7 @@ Everything here is pure and jittable on padded arrays (static :class:`FlowOption
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 
@@ -455,9 +456,14 @@ def _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles):
     node_mask = jnp.concatenate([inv.pore_mask & (f_state != tr.TRAPPED), cap_on, jnp.array([True, True])])
     src = jnp.where(node_mask[:p], -net.pore_volume_rate, 0.0)
     sources = jnp.concatenate([src, jnp.zeros(p + 2, src.dtype)])
+    solver = options.solver
+    if solver.max_iter is None:
+        # short steps make the capacitor conductances C/Δt stiff: CG then needs a little more
+        # than n iterations (measured 866 for n = 828 at Δt = 5e-8 s in a compacting pack)
+        solver = dataclasses.replace(solver, max_iter=4 * (2 * p + 2))
     sol = ps.solve_pressure(conns_all, g_all, ps.CircuitSpec(2 * p), throat_mask=m_all, node_mask=node_mask,
                             sources=sources, inlet_rate=fluid.injection_rate, jumps=j_all,
-                            initial_guess=st.pressure, options=options.solver)
+                            initial_guess=st.pressure, options=solver)
     q_t = sol.throat_flux[: conns.shape[0]]
     q_front = jax.ops.segment_sum(jnp.where(men_on, q_t, 0.0), front, num_segments=p)
     q_front = jnp.where(active_front, q_front, 0.0)
