@@ -77,7 +77,7 @@ def main(argv=None):
         res = sim.simulate(pk, fluid, progress=progress)
         wall = time.perf_counter() - t0
         ev = sim.regime_evidence(res, pk)
-        label, reasons = classify(ev, sim.regime_thresholds(pk.scene))
+        label, reasons = classify(ev, sim.regime_thresholds(res, pk.scene))
         gd = 13e-3 / pk.scene.mean_diameter
         c = res.final
         doc["cases"][case] = dict(

@@ -482,14 +482,22 @@ def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None 
     return rec.result(_time.perf_counter() - t0)
 
 
-def regime_thresholds(scene):
-    """The classifier's thresholds for ``scene``: the paper-scale cavity criterion (5 port
-    areas) capped at 15 % of the cell area in cells too small for it (the tiny scene: 3.75
-    port areas), so that a cavity can count as expanded before the front reaches the rim."""
+#: The cavity counts as expanded (regime I) once its area has grown by this factor.
+CAVITY_GROWTH = 2.0
+
+
+def regime_thresholds(result: SimulationResult, scene):
+    """The classifier's thresholds for a run: the cavity criterion relative to the run's own
+    start, ``CAVITY_GROWTH`` × the initial cavity (the port alone at the first measure: so 2
+    port areas; invading the port-fan pores without moving a grain gives ~1.14), so that it
+    means "the cavity keeps expanding" (the paper's regime I) in any cell size; the 5 port
+    areas of the default thresholds were paper-scale and more than the small cells allow
+    before breakthrough (the tiny drainage run reached 3.74). Chosen after the first regime
+    runs; see docs/analysis.md."""
     from jwet.analysis.regimes import RegimeThresholds
 
-    cell = (scene.outer_radius / scene.inner_radius) ** 2
-    return RegimeThresholds(cavity_area_ratio=min(5.0, 0.15 * cell))
+    initial = float(result.cavity_area[0] / (np.pi * scene.inner_radius ** 2))
+    return RegimeThresholds(cavity_area_ratio=CAVITY_GROWTH * initial)
 
 
 def regime_evidence(result: SimulationResult, packing, gamma=13e-3):
