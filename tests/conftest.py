@@ -22,3 +22,19 @@ def tiny_packings():
 
     scene = scene_by_name("tiny")
     return {phi: pack(scene, phi, seed=7) for phi in (0.68, 0.84)}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_code():
+    """Drop JAX's compiled executables after each test module.
+
+    The default run compiles some thousands of XLA programs in one process; on this CPU the
+    JIT's code mappings then ran out (LLVM "Cannot allocate memory", then a segfault at 87 %
+    of the run). Clearing the caches between modules frees them; a module recompiles what
+    it shares with another (a few seconds in all).
+    """
+    yield
+    import gc
+
+    jax.clear_caches()
+    gc.collect()
