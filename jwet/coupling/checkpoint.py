@@ -25,7 +25,7 @@ from jwet.grains import neighbors as nb
 from jwet.network import network_geometry
 from jwet.network.triangulate import Topology
 
-_SCALARS = ("step", "cavity_fill_volume", "excess_volume", "retriangulations", "relax_steps")
+_SCALARS = ("step", "cavity_fill_volume", "excess_volume", "retriangulations", "relax_steps", "pushed_invasions")
 
 
 def state_arrays(c: sim.Coupled) -> dict:

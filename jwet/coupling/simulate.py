@@ -23,8 +23,10 @@ Quasi-static staggered scheme. One *coupling step* k:
    volumes change the fluid balance instantly: the invaded pores' change ΔV_inv (the
    growing cavity consumes invading fluid) is taken from the front pores in proportion to
    their invaded volume; what they cannot give is filled by the next injected fluid (the
-   clock advances by ΔV/Q), so Σ v + Σ_invaded V = Q t holds exactly (a shrinkage the
-   fronts cannot take is kept as ``excess_volume`` and reported). Re-triangulation when
+   clock advances by ΔV/Q), so Σ v + Σ_invaded V = Q t holds exactly; invading fluid
+   pushed out by grains dragged into it fills the fronts' room and, past it, invades the
+   fronts it fills (``pushed_invasions``; only fluid with no untrapped front to go to is
+   lost, ``excess_volume``, and shows in the volume check). Re-triangulation when
    :func:`jwet.network.needs_retriangulation` fires, with the volume-conserving remap
    (:mod:`jwet.network.remap`) of the invaded fractions onto the new pores.
 5. The capillary tables are recomputed on the moved grains (thresholds move with them):
@@ -39,6 +41,7 @@ the loop itself, which checks the error codes between the jitted pieces.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time as _time
 from dataclasses import dataclass, field
@@ -77,6 +80,8 @@ class CouplingOptions:
       max_relax_steps: DEM steps allowed per relaxation.
       relax_chunk: DEM steps per jitted chunk.
       frozen: grains held fixed (the rigid flow model).
+      time_step: DEM time step [s]; None: 0.2 T_R of the smallest grain (of all members
+        in a padded batch, which share one step).
       measure_every: coupling steps between measures (τ_max, P, Z, φ) and snapshots.
       max_coupling_steps: cap on coupling steps.
       flow: :class:`~jwet.flow.interface.FlowOptions`.
@@ -88,6 +93,7 @@ class CouplingOptions:
     max_relax_steps: int = 4000
     relax_chunk: int = 1000
     frozen: bool = False
+    time_step: float | None = None
     measure_every: int = 5
     max_coupling_steps: int = 20_000
     flow: fi.FlowOptions = field(default_factory=fi.FlowOptions)
@@ -130,6 +136,7 @@ class Coupled:
         return t1
     retriangulations: int = 0
     relax_steps: int = 0
+    pushed_invasions: int = 0
 
 
 @dataclass
@@ -258,13 +265,16 @@ def _rebuild_network(c: Coupled, positions):
     radii = np.asarray(c.grains.radius)
     pos = np.asarray(positions)
     st = c.flow
-    topo = triangulate(pos, radii, c.spec)
+    topo = triangulate(pos, radii, c.spec, active=_active_or_none(c.grains))
+    _check_topology(topo, f"re-triangulated at coupling step {c.step}")
     geom = network_geometry(topo, pos, radii, c.spec)
     net = flow_network(topo, geom, pos, radii, c.spec)
     vol_old = np.asarray(c.net.pore_volume)
     state = np.asarray(st.pore_state)
+    # trapped pores keep the invading fluid they held when they were cut off (a frozen v)
+    holds = (state == tr.FRONT) | (state == tr.TRAPPED)
     frac = np.where(state == tr.INVADED, 1.0,
-                    np.where(state == tr.FRONT, np.asarray(st.front_volume) / np.maximum(vol_old, 1e-300), 0.0))
+                    np.where(holds, np.asarray(st.front_volume) / np.maximum(vol_old, 1e-300), 0.0))
     frac = np.clip(np.where(np.asarray(c.topology.pore_mask) & (vol_old > 0), frac, 0.0), 0.0, 1.0)
     plan = transfer_plan(c.topology, topo, pos, radii, c.spec)
     frac_new, _ = remap_invaded_fraction(plan, frac, vol_old, np.asarray(geom.pore_volume))
@@ -313,16 +323,20 @@ def _state_from_fractions(net, frac, st: fi.FlowState, offset: float = 0.0) -> f
                            "front_flux": jnp.zeros(p)})
 
 
-def _pay_volume_change(st: fi.FlowState, old_vol, new_vol, rate):
+def _pay_volume_change(st: fi.FlowState, old_vol, new_vol, rate, net=None):
     """Keep Σ v + Σ_invaded V = Q t after the pore volumes change (module docstring, step 4).
 
     Growth of the invaded pores is taken from the front pores in proportion to their
     invaded volume; what they cannot give is filled by the next injected fluid (the clock
     advances by the remainder/Q with nothing else moving). Invading fluid pushed out — the
     invaded pores shrink, or a front pore shrinks below the volume it holds (grains dragged
-    into the invading fluid) — goes into the free room of the front pores in proportion to
-    it; what does not fit is returned as ``excess`` (kept in the ledger and reported: the
-    volume check then shows it). Returns (state, paid by injection, excess).
+    into the invading fluid, capillary compaction) — goes into the free room of the front
+    pores in proportion to it; when it is more than that room, it fills the fronts, which
+    are then invaded (:func:`jwet.flow.interface.invade`: their neighbours become fronts,
+    with room of their own), and so on until it fits (``net`` given). What has nowhere to
+    go (no untrapped front left) is returned as ``excess`` (kept in the ledger and
+    reported: the volume check then shows it). Returns (state, paid by injection, excess,
+    pores invaded by pushed-out fluid).
     """
     state = np.asarray(st.pore_state)
     invaded = state == tr.INVADED
@@ -332,25 +346,50 @@ def _pay_volume_change(st: fi.FlowState, old_vol, new_vol, rate):
     over = np.where(front, np.maximum(v - new_vol, 0.0), 0.0)      # fronts now holding more than they can
     v = v - over
     surplus = float(over.sum()) + max(-d_inv, 0.0)
-    from_injection, excess = 0.0, 0.0
+    from_injection = 0.0
     if d_inv > 0:
         avail = float(np.sum(np.where(front, np.maximum(v, 0.0), 0.0)))
         take = min(d_inv, avail)
         if avail > 0:
             v = np.where(front, v - np.maximum(v, 0.0) * (take / avail), v)
         from_injection = d_inv - take
-    if surplus > 0:
-        room = np.where(front, np.maximum(new_vol - v, 0.0), 0.0)
-        give = min(surplus, float(room.sum()))
-        if room.sum() > 0:
-            v = v + room * (give / room.sum())
-        excess = surplus - give
-    invaded_volume = float(np.sum(np.where(invaded, new_vol, 0.0))) + excess
-    dt = from_injection / float(rate)
+    invaded_volume = float(np.sum(np.where(invaded, new_vol, 0.0)))
     st = fi.FlowState(**{**st.__dict__, "front_volume": jnp.asarray(v),
                          "invaded_volume": jnp.asarray(invaded_volume),
-                         "time": st.time + dt, "injected_volume": st.injected_volume + from_injection})
-    return st, from_injection, excess
+                         "time": st.time + from_injection / float(rate),
+                         "injected_volume": st.injected_volume + from_injection})
+    st, excess, pushed = _push_into_fronts(st, new_vol, surplus, net)
+    return st, from_injection, excess, pushed
+
+
+def _push_into_fronts(st: fi.FlowState, vol, surplus: float, net=None, max_rounds: int = 10_000):
+    """Put ``surplus`` invading fluid into the front pores' free room (in proportion to it);
+    fronts it fills are invaded and the rest goes on into the new fronts (with ``net``).
+    Returns (state, excess that found no room, pores invaded)."""
+    pushed = 0
+    for _ in range(max_rounds):
+        if surplus <= 0.0:
+            break
+        state = np.asarray(st.pore_state)
+        v = np.asarray(st.front_volume)
+        room = np.where(state == tr.FRONT, np.maximum(vol - v, 0.0), 0.0)
+        total = float(room.sum())
+        if total <= 0.0:
+            break
+        if surplus < total or net is None:
+            give = min(surplus, total)
+            st = dataclasses.replace(st, front_volume=jnp.asarray(v + room * (give / total)))
+            surplus -= give
+            break
+        full = room > 0.0                          # every front is filled, and invaded
+        st = dataclasses.replace(st, front_volume=jnp.asarray(np.where(full, vol, v)))
+        surplus -= total
+        st = fi.invade(net, st, jnp.asarray(full))
+        pushed += int(full.sum())
+        if bool(np.any(full & np.asarray(net.invasion.pore_outlet))):
+            st = dataclasses.replace(st, status=jnp.int32(fi.BREAKTHROUGH))
+            break
+    return st, max(surplus, 0.0), pushed
 
 
 # --------------------------------------------------------------------------------------
@@ -365,28 +404,85 @@ def init_coupled(packing, fluid: fi.FluidProperties, material: GrainMaterial | N
     list (static functions, capacity) this one reuses, so that their states stack (batches).
     """
     require_x64()
-    scene = packing.scene
     material = (GrainMaterial() if material is None else material).as_arrays()
     grains = packing.grains()
     if share_grains_with is None:
-        dem = dyn.dem_for_scene(scene, packing.n_grains, n_parked=0)
+        dem = dyn.dem_for_scene(packing.scene, packing.n_grains, n_parked=0)
         gstate = dyn.init_state(dem, packing.positions, grains, material)
     else:
         dem = share_grains_with.dem
         gstate = dyn.init_state(dem, packing.positions, grains, material,
                                 neighbors=share_grains_with.grain_state.neighbors)
-    dt = dyn.default_time_step(grains, material)
-    spec = network_spec(scene, packing.n_grains)
-    pos = np.asarray(packing.positions)
-    topo = triangulate(pos, packing.radii, spec)
-    geom = network_geometry(topo, pos, packing.radii, spec)
-    net = flow_network(topo, geom, pos, packing.radii, spec)
+    if options.time_step is None:
+        dt = dyn.default_time_step(grains, material)
+    else:
+        dt = float(options.time_step)
+        dyn.check_time_step(dt, grains, material)
+    return _coupled_at_rest(packing.scene, fluid, material, dem, grains, gstate, dt, options)
+
+
+def _active_or_none(grains):
+    active = np.asarray(grains.active)
+    return None if active.all() else active
+
+
+def _check_topology(topo, where: str) -> None:
+    code = int(topo.error)
+    if code:
+        from jwet.network.spec import describe_error
+
+        raise SimulationError(f"pore network {where}: {describe_error(code)}")
+
+
+def _coupled_at_rest(scene, fluid, material, dem, grains, gstate, dt, options) -> Coupled:
+    """The network, tables and flow state of grains at rest (padding grains, inactive, are
+    left out of the triangulation: :func:`jwet.network.triangulate`)."""
+    spec = network_spec(scene, dem.n_grains)
+    pos = np.asarray(gstate.position)
+    radii = np.asarray(grains.radius)
+    topo = triangulate(pos, radii, spec, active=_active_or_none(grains))
+    _check_topology(topo, "at the start")
+    geom = network_geometry(topo, pos, radii, spec)
+    net = flow_network(topo, geom, pos, radii, spec)
     # the driver's compiled table body, so that frozen runs equal the rigid driver's runs
     tables = jax.tree.map(lambda a: a[0], member_tables(net, stack_fluids([fluid]), options.flow))
     st = fi.init_flow(net)
     return Coupled(scene=scene, material=material, fluid=fluid, dem=dem, grains=grains, dt=dt, spec=spec,
                    topology=topo, geometry=geom, net=net, tables=tables, grain_state=gstate, flow=st,
                    pore_pressure=jnp.zeros(net.n_pores), initial_positions=pos.copy())
+
+
+def init_padded(packings, fluids: fi.FluidProperties, material: GrainMaterial | None = None,
+                options: CouplingOptions = CouplingOptions()) -> list[Coupled]:
+    """Runs at rest for members with different packings of one scene (e.g. a φ0 sweep), padded
+    to one size so that their states stack: the largest grain count N (the others' extra
+    grains inactive, parked outside the rim: :func:`jwet.grains.batch.pad_packings`), one
+    neighbour capacity (the widest member's), one network layout (``network_spec`` of N:
+    the padded pores and throats masked) and one time step (the smallest member's default,
+    unless ``options.time_step``). Member i has ``packings[i]`` and fluid i of ``fluids``.
+    """
+    from jwet.grains.batch import pad_packings, widest_template
+
+    require_x64()
+    n = int(np.shape(fluids.contact_angle)[0])
+    if len(packings) != n:
+        raise ValueError(f"{len(packings)} packings for {n} fluids: give one packing per member")
+    material = (GrainMaterial() if material is None else material).as_arrays()
+    dem, positions, grains = pad_packings(packings)
+    template = widest_template(dem, positions)
+    if options.time_step is None:
+        dt = min(dyn.default_time_step(pk.grains(), material) for pk in packings)
+    else:
+        dt = float(options.time_step)
+        for pk in packings:
+            dyn.check_time_step(dt, pk.grains(), material)
+    members = []
+    for i in range(n):
+        g = jax.tree.map(lambda a, i=i: a[i], grains)
+        gstate = dyn.init_state(dem, positions[i], g, material, neighbors=template)
+        members.append(_coupled_at_rest(packings[i].scene, jax.tree.map(lambda a, i=i: a[i], fluids), material,
+                                        dem, g, gstate, dt, options))
+    return members
 
 
 def coupled_step(c: Coupled, options: CouplingOptions):
@@ -436,11 +532,12 @@ def _after_relax(c: Coupled, gstate, res, options: CouplingOptions) -> None:
     old_vol = np.asarray(c.net.pore_volume)
     geom_here = network_geometry(c.topology, new_pos, radii, c.spec)
     net_here = flow_network(c.topology, geom_here, new_pos, radii, c.spec)
-    st, paid, excess = _pay_volume_change(c.flow, old_vol, np.asarray(net_here.pore_volume),
-                                          c.fluid.injection_rate)
+    st, paid, excess, pushed = _pay_volume_change(c.flow, old_vol, np.asarray(net_here.pore_volume),
+                                                  c.fluid.injection_rate, net_here)
     c.geometry, c.net, c.flow = geom_here, net_here, st
     c.cavity_fill_volume += paid
     c.excess_volume += excess
+    c.pushed_invasions += pushed
     t = c._tick("geometry", t)
     if bool(needs_retriangulation(c.topology, geom_here, new_pos, c.grains.radius, c.spec)):
         topo, geom, net, st = _rebuild_network(c, new_pos)
@@ -516,6 +613,7 @@ def regime_evidence(result: SimulationResult, packing, gamma=13e-3):
     d = scene.mean_diameter
     c = result.final
     disp = np.linalg.norm(np.asarray(c.grain_state.position) - c.initial_positions, axis=1) / d
+    disp = disp[np.asarray(c.grains.active)]      # padding grains of a batch never move
     t = np.concatenate([[0.0], result.time])
     w = np.diff(t)
     p_star = result.inlet_pressure / (gamma / d)
@@ -560,22 +658,28 @@ def _batched_flow_chunk(n_steps: int, options: fi.FlowOptions):
 
 def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial | None = None,
                    options: CouplingOptions = CouplingOptions(), *, progress=None) -> list[SimulationResult]:
-    """Several members (a stacked :class:`FluidProperties`, e.g. a θ sweep) on one packing.
+    """Several members in one batched run: a stacked :class:`FluidProperties` (e.g. a θ sweep)
+    on one ``packing``, or one packing per member (a sequence: e.g. a θ × φ0 sweep, padded
+    to one size by :func:`init_padded`).
 
     The flow advance of all running members is one vmapped ``flow_chunk``, their relaxation
     one :func:`jwet.grains.batch.batch_relax` (per-member stopping, one shared neighbour
     capacity); the per-member host parts (geometry gather, volume balance, triangulation)
     and the capillary tables (``lax.map``, see :mod:`jwet.flow.driver`) run member by
-    member. A member that stops (breakthrough or failure) keeps its state and reports; the
-    others go on. Returns one :class:`SimulationResult` per member.
+    member. A member that stops (breakthrough, or a failure of its flow, its grains or its
+    network: its ``status`` says which) keeps its state and reports; the others go on.
+    Returns one :class:`SimulationResult` per member.
     """
     from jwet.grains.batch import batch_relax
 
     n = int(np.shape(fluids.contact_angle)[0])
-    fluid_i = lambda i: jax.tree.map(lambda a: a[i], fluids)  # noqa: E731
-    first = init_coupled(packing, fluid_i(0), material, options)
-    members = [first] + [init_coupled(packing, fluid_i(i), material, options, share_grains_with=first)
-                         for i in range(1, n)]
+    if isinstance(packing, (list, tuple)):
+        members = init_padded(list(packing), fluids, material, options)
+    else:
+        fluid_i = lambda i: jax.tree.map(lambda a: a[i], fluids)  # noqa: E731
+        first = init_coupled(packing, fluid_i(0), material, options)
+        members = [first] + [init_coupled(packing, fluid_i(i), material, options, share_grains_with=first)
+                             for i in range(1, n)]
     runs = [_Recorder(m, options.measure_every) for m in members]
     chunk = _batched_flow_chunk(options.max_flow_steps, options.flow)
     t0 = _time.perf_counter()
@@ -608,7 +712,10 @@ def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial 
             dt_relax = (_time.perf_counter() - t) / len(moving)
             for (i, c), g, res in zip(moving, _unstack(gs, len(moving)), results):
                 c.timings["relax"] = c.timings.get("relax", 0.0) + dt_relax
-                _after_relax(c, g, res, options)
+                try:
+                    _after_relax(c, g, res, options)
+                except (SimulationError, ValueError) as err:   # this member stops and reports
+                    runs[i].status = f"failed: {err}"
         for i in live:
             runs[i].recorded_step()
             if progress is not None:

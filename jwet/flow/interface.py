@@ -678,8 +678,10 @@ def _start_filling(net, tables, st, rec, options):
     return FlowState(**{**st.__dict__, "filling": st.filling | start}), rec, over
 
 
-def _invade(net, st, newly, rec):
-    """Mark ``newly`` invaded; their defending neighbours become front pores; trap."""
+def invade(net, st: FlowState, newly) -> FlowState:
+    """Mark ``newly`` (P,) bool invaded; their defending neighbours become front pores (a
+    meniscus in each throat to a newly invaded pore); trap. The fluid the newly invaded
+    pores hold (their ``front_volume``) moves to ``invaded_volume``."""
     inv = net.invasion
     p = net.n_pores
     nb = inv.neighbors
@@ -737,7 +739,7 @@ def flow_step(net: FlowNetwork, tables: PoreTables, fluid: FluidProperties, st: 
     st = FlowState(**{**st.__dict__, "filling": st.filling | charged})
     rec, over3 = _log(rec, newly_pinned, jnp.full(p, PINNED, jnp.int32), time, p_inj)
     rec, over4 = _log(rec, filled, jnp.full(p, FILLED, jnp.int32), time, p_inj)
-    st = _invade(net, st, filled, rec)
+    st = invade(net, st, filled)
 
     # stop rules
     breakthrough = jnp.any(filled & inv.pore_outlet)

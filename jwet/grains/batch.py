@@ -118,16 +118,19 @@ def batch_step(dem: dyn.DEM, states: GrainState, grains: Grains, materials, dt, 
 
 @functools.partial(jax.jit, static_argnames=("dem",))
 def batch_relax_chunk(dem: dyn.DEM, states: GrainState, grains: Grains, materials, dt, max_steps, tolerance,
-                      external_force=None, external_torque=None) -> GrainState:
+                      external_force=None, external_torque=None, members=None) -> GrainState:
     """Jitted: steps every member until it converges, fails or has taken ``max_steps``.
 
-    A finished member is frozen while the others go on.
+    A finished member is frozen while the others go on. ``members`` (B,) bool: the members
+    still to relax (default all); each of them takes at least one step (its unbalanced
+    ratio is that of the loads it was given), the others none.
     """
     start = states.step
+    members = jnp.ones(start.shape, bool) if members is None else members
 
     def running(s):
         unconverged = ~(s.unbalanced_ratio < tolerance) | (s.step == start)
-        return ((s.step - start) < max_steps) & (s.error == 0) & unconverged
+        return members & ((s.step - start) < max_steps) & (s.error == 0) & unconverged
 
     def body(s):
         go = running(s)
@@ -151,11 +154,12 @@ def batch_relax(dem: dyn.DEM, states: GrainState, grains: Grains, materials, dt,
     n_members = int(states.step.shape[0])
     start = np.asarray(states.step).copy()
     reallocations = 0
+    todo = np.ones(n_members, bool)     # a member that has finished is not stepped again
     while True:
         done_before = np.asarray(states.step) - start
-        budget = int(max(1, min(chunk, max_steps - done_before.min())))
+        budget = int(max(1, min(chunk, max_steps - done_before[todo].min())))
         states = batch_relax_chunk(dem, states, grains, materials, dt, budget, tolerance, external_force,
-                                   external_torque)
+                                   external_torque, jnp.asarray(todo))
         codes = np.asarray(states.error)
         if np.any(codes & GrainError.NEIGHBOR_OVERFLOW):
             old_idx = states.neighbors.idx
@@ -169,6 +173,7 @@ def batch_relax(dem: dyn.DEM, states: GrainState, grains: Grains, materials, dt,
         steps = np.asarray(states.step) - start
         ratio = np.asarray(states.unbalanced_ratio)
         finished = (codes != 0) | (ratio < tolerance) | (steps >= max_steps)
+        todo = ~finished
         if finished.all():
             results = []
             for b in range(n_members):

@@ -128,21 +128,29 @@ def _empty(spec: sp.NetworkSpec):
     )
 
 
-def _triangulate_arrays(positions: np.ndarray, radii: np.ndarray, spec: sp.NetworkSpec) -> dict:
+def _triangulate_arrays(positions: np.ndarray, radii: np.ndarray, spec: sp.NetworkSpec, active=None) -> dict:
     """Host implementation of :func:`triangulate`: a dict of numpy arrays."""
     positions = np.asarray(positions, dtype=np.float64)
     radii = np.asarray(radii, dtype=np.float64)
     if positions.shape != (spec.n_grains, 2) or radii.shape != (spec.n_grains,):
         raise ValueError(f"expected positions ({spec.n_grains}, 2) and radii ({spec.n_grains},), "
                          f"got {positions.shape} and {radii.shape}")
+    chosen = np.arange(spec.n_grains) if active is None else np.flatnonzero(np.asarray(active, bool))
+    if chosen.size == 0:
+        raise ValueError("no active grain to triangulate")
     out = _empty(spec)
     err = 0
-    rc = np.sqrt((positions**2).sum(1))
-    if np.any(rc <= spec.inner_radius) or np.any(rc >= spec.outer_radius) or not np.all(np.isfinite(positions)):
+    rc = np.sqrt((positions[chosen]**2).sum(1))
+    if (np.any(rc <= spec.inner_radius) or np.any(rc >= spec.outer_radius)
+            or not np.all(np.isfinite(positions[chosen]))):
         err |= sp.ERR_GRAIN_OUTSIDE
     pos, rad = vertex_arrays(positions, radii, spec)
+    # Qhull sees the active grains then the ghosts, in that order (the same input, hence the
+    # same triangles, as an unpadded system of those grains); ids go back to the padded layout.
+    to_global = np.concatenate([chosen, spec.n_grains + np.arange(spec.n_rim + 1)])
     try:
-        simp, nb, hidden = regular_triangulation(pos, rad**2, scale=spec.rim_radius)
+        simp, nb, hidden = regular_triangulation(pos[to_global], rad[to_global]**2, scale=spec.rim_radius)
+        simp, hidden = to_global[simp], to_global[hidden]
     except (TriangulationError, ValueError):
         out.update(error=np.int32(err | sp.ERR_QHULL), n_pores=np.int32(0), n_throats=np.int32(0),
                    reference_open_width=np.float64(0.0))
@@ -211,13 +219,17 @@ def _to_topology(arrays: dict, positions) -> Topology:
     return Topology(reference_positions=positions, **{k: jnp.asarray(v) for k, v in arrays.items()})
 
 
-def triangulate(positions, radii, spec: sp.NetworkSpec) -> Topology:
+def triangulate(positions, radii, spec: sp.NetworkSpec, active=None) -> Topology:
     """Build the pore network topology of a packing (host, Qhull).
 
     Args:
       positions: (N, 2) grain centres [m], origin at the cell centre.
       radii: (N,) grain radii [m].
       spec: :func:`jwet.network.spec.network_spec` of the scene and N.
+      active: (N,) bool, the grains that are vertices (default all). Padding grains of a
+        batch (parked outside the rim, :mod:`jwet.grains.batch`) are left out; the
+        triangles of the active grains are those of the unpadded system, with the ghost
+        ids of the padded layout and the spare pore and throat rows masked.
     Returns:
       A :class:`Topology`; check ``error`` (0 when healthy, see
       :func:`jwet.network.spec.describe_error`).
@@ -226,7 +238,7 @@ def triangulate(positions, radii, spec: sp.NetworkSpec) -> Topology:
         geometry needs float64 (a position near the rim resolves 0.93 nm in float32).
     """
     require_x64()
-    arrays = _triangulate_arrays(np.asarray(positions), np.asarray(radii), spec)
+    arrays = _triangulate_arrays(np.asarray(positions), np.asarray(radii), spec, active)
     return _to_topology(arrays, jnp.asarray(positions, dtype=jnp.float64))
 
 

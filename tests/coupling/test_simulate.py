@@ -99,6 +99,7 @@ def test_restart_is_bit_identical(loose, tmp_path):
     np.testing.assert_array_equal(full.inlet_pressure[3:], rest.inlet_pressure)
 
 
+@pytest.mark.slow   # ~90 s; the padded-batch test below covers the batched pieces by default
 def test_batch_of_two_equals_runs_apart(tiny_packings):
     """simulate_batch over (140°, 120°) on the dense tiny pack equals the two simulate runs:
     the flow advances of both members are one vmapped flow_chunk, their relaxations one
@@ -118,3 +119,98 @@ def test_batch_of_two_equals_runs_apart(tiny_packings):
         np.testing.assert_allclose(batch[k].inlet_pressure, apart.inlet_pressure, rtol=1e-9)
         np.testing.assert_allclose(np.asarray(batch[k].final.grain_state.position),
                                    np.asarray(apart.final.grain_state.position), rtol=0, atol=1e-12)
+
+
+def test_padded_batch_of_two_packings_equals_runs_apart(tiny_packings):
+    """simulate_batch over (140°, φ0 0.84) and (120°, φ0 0.68): members with different grain
+    counts (222 and 180) padded to one size (the loose member's 42 extra grains parked
+    outside the rim, left out of its triangulation; one network layout of 2·222 + M pores)
+    equal the two runs made apart at the batch's time step.
+
+    The dense member is the widest, so its network is the unpadded one: same invasion
+    counts, P_inj to 1e-9 relative (measured 3e-15), positions to 1e-12 m (measured 0).
+    The loose member's network and neighbour list are padded, so its sums run in another
+    order; its flow agrees to 1e-9 (measured 9e-15 after one step), but its capped,
+    unconverged relaxations amplify that rounding (measured 4e-9 m after one 4000-step
+    relaxation; 1e-5 m after three): after two steps of at most 1000 DEM steps its
+    positions must agree to 1e-8 m (5e-5 d) and its P_inj to 1e-6."""
+    pks = [tiny_packings[0.84], tiny_packings[0.68]]
+    q = fi.rate_for_capillary_number(0.5, pks[0].scene)
+    thetas = (140.0, 120.0)
+    fluids = driver.stack_fluids([fi.paper_fluids(t, q) for t in thetas])
+    dt = sim.init_padded(pks, fluids)[0].dt
+    o = sim.CouplingOptions(max_coupling_steps=2, max_relax_steps=1000, time_step=dt)
+    batch = sim.simulate_batch(pks, fluids, options=o)
+    assert [int(np.asarray(b.final.grains.active).sum()) for b in batch] == [pk.n_grains for pk in pks]
+    for k, (pk, theta, rtol, atol) in enumerate(zip(pks, thetas, (1e-9, 1e-6), (1e-12, 1e-8))):
+        apart = sim.simulate(pk, fi.paper_fluids(theta, q), options=o)
+        np.testing.assert_array_equal(batch[k].n_invaded, apart.n_invaded)
+        np.testing.assert_allclose(batch[k].inlet_pressure, apart.inlet_pressure, rtol=rtol)
+        np.testing.assert_allclose(np.asarray(batch[k].final.grain_state.position)[:pk.n_grains],
+                                   np.asarray(apart.final.grain_state.position), rtol=0, atol=atol)
+        parked = np.asarray(batch[k].final.grain_state.position)[pk.n_grains:]
+        np.testing.assert_array_equal(parked, batch[k].final.initial_positions[pk.n_grains:])
+
+
+def test_fluid_pushed_out_by_grains_invades_the_fronts(tiny_packings):
+    """Capillary compaction drags grains into the invading fluid: the invaded pores shrink
+    and push out more fluid than the fronts have room for. That fluid must fill the fronts,
+    which are then invaded (their neighbours become fronts), until it fits: Σ v + Σ_invaded V
+    stays equal to the injected volume (to 1e-12 relative: sums of ~100 pore volumes), no
+    excess is left, and the pore states stay consistent (every defending neighbour of an
+    invaded pore is a front, and the front volumes fit their pores)."""
+    from jwet.flow import trapping as tr
+
+    pk = tiny_packings[0.68]
+    net, _ = rigid_flow_network(pk.positions, pk.radii, pk.scene)
+    vol = np.asarray(net.pore_volume)
+    st = fi.init_flow(net)
+    inlet = np.asarray(net.invasion.pore_inlet) & np.asarray(net.invasion.pore_mask)
+    st = fi.invade(net, st, inlet)
+    st = dataclasses.replace(st, front_volume=np.where(np.asarray(st.pore_state) == tr.FRONT, 0.5 * vol, 0.0))
+    held = lambda s, v: float(np.sum(s.front_volume) + np.sum(np.where(np.asarray(s.pore_state) == tr.INVADED, v, 0.0)))  # noqa: E731
+    st = dataclasses.replace(st, injected_volume=held(st, vol), invaded_volume=float(vol[inlet].sum()))
+    front = np.asarray(st.pore_state) == tr.FRONT
+    room = float(np.sum(np.where(front, 0.5 * vol, 0.0)))
+    new_vol = vol.copy()
+    shrink = 1.5 * room / vol[inlet].sum()                       # push out 1.5× the fronts' room
+    assert shrink < 1.0
+    new_vol[inlet] *= 1.0 - shrink
+    st2, paid, excess, pushed = sim._pay_volume_change(st, vol, new_vol, 1e-9, net)
+    assert paid == 0.0 and excess == 0.0
+    assert pushed >= front.sum()                                   # every old front filled and invaded
+    np.testing.assert_allclose(held(st2, new_vol), float(st.injected_volume), rtol=1e-12)
+    np.testing.assert_allclose(float(st2.volume_error()), 0.0, atol=1e-12)
+    state = np.asarray(st2.pore_state)
+    nb = np.asarray(net.invasion.neighbors)
+    inv = state == tr.INVADED
+    touching = np.any((nb >= 0) & inv[np.clip(nb, 0, None)], axis=1) & np.asarray(net.invasion.pore_mask)
+    assert not np.any(touching & (state == tr.DEFENDING))
+    assert np.all(np.asarray(st2.front_volume) <= new_vol * (1 + 1e-12))
+    assert int(st2.n_invaded) == int(st.n_invaded) + pushed
+
+
+def test_retriangulation_keeps_the_fluid_of_trapped_pores(loose):
+    """A front pore cut off from the outlet (trapped) keeps the invading fluid it held; the
+    volume-conserving remap at a re-triangulation must carry it too (it once dropped it: a
+    1.1 % volume loss in the 46° loose run). Checked at the same positions, where the new
+    network is the old one: the held volume is unchanged to 1e-12 relative."""
+    from jwet.flow import trapping as tr
+
+    pk, fluid = loose
+    c = sim.init_coupled(pk, fluid)
+    net = c.net
+    vol = np.asarray(net.pore_volume)
+    inlet = np.asarray(net.invasion.pore_inlet) & np.asarray(net.invasion.pore_mask)
+    st = fi.invade(net, c.flow, inlet)
+    state = np.asarray(st.pore_state).copy()
+    fronts = np.flatnonzero(state == tr.FRONT)
+    state[fronts[0]] = tr.TRAPPED
+    v = np.where(np.isin(np.arange(vol.size), fronts), 0.5 * vol, 0.0)
+    held = float(v.sum() + vol[inlet].sum())
+    c.flow = dataclasses.replace(st, pore_state=state, front_volume=v, injected_volume=held,
+                                 invaded_volume=float(vol[inlet].sum()))
+    _, _, net2, st2 = sim._rebuild_network(c, np.asarray(c.grain_state.position))
+    held2 = float(np.sum(st2.front_volume) + np.sum(np.where(np.asarray(st2.pore_state) == tr.INVADED,
+                                                             np.asarray(net2.pore_volume), 0.0)))
+    np.testing.assert_allclose(held2, held, rtol=1e-12)

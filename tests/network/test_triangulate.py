@@ -116,3 +116,31 @@ def test_error_codes(tiny, loose):
     assert int(t.error) & sp.ERR_THROAT_CAPACITY
     assert int(t.throat_inlet.sum()) == 2
     assert describe_error(int(t.error)) != "ok" and describe_error(0) == "ok"
+
+
+def test_padding_grains_are_left_out(tiny, loose):
+    # A batch pads a packing with inactive grains parked beyond the rim. Left out with
+    # `active`, the network is the unpadded one: the same triangles in the same order (Qhull
+    # sees the same input), ghost ids shifted to the padded layout, the same throats, and
+    # healthy error code; the spare pore and throat rows are masked.
+    n, extra = len(loose.radii), 25
+    pos = np.vstack([loose.pos, np.column_stack([np.full(extra, 2 * tiny.outer_radius), np.arange(extra) * 1e-3])])
+    radii = np.concatenate([loose.radii, np.full(extra, loose.radii.mean())])
+    active = np.arange(n + extra) < n
+    spec = network_spec(tiny, n + extra)
+    padded = triangulate(pos, radii, spec, active=active)
+    plain = triangulate(loose.pos, loose.radii, loose.spec)
+    assert int(padded.error) == 0 and int(padded.n_pores) == int(plain.n_pores)
+    k = int(plain.n_pores)
+    pv = np.asarray(plain.pore_vertices)[:k]
+    shifted = np.where(pv >= n, pv + extra, pv)
+    np.testing.assert_array_equal(np.asarray(padded.pore_vertices)[:k], shifted)
+    np.testing.assert_array_equal(np.asarray(padded.pore_neighbors)[:k], np.asarray(plain.pore_neighbors)[:k])
+    assert not np.asarray(padded.pore_mask)[k:].any()
+    assert int(padded.n_throats) == int(plain.n_throats)
+    # every grain that is a vertex is an active one
+    assert np.asarray(padded.pore_vertices)[:k].max() < spec.n_vertices
+    used = np.unique(np.asarray(padded.pore_vertices)[:k])
+    assert np.all(active[used[used < spec.n_grains]])
+    # without `active` the parked grains are outside the cell: reported
+    assert int(triangulate(pos, radii, spec).error) & sp.ERR_GRAIN_OUTSIDE
