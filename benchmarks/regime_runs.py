@@ -4,7 +4,12 @@ The (θ, φ0) pairs where the paper puts each regime (Meng et al. 2020, Fig. 1):
 a loose pack (140°, 0.68), II weak wetting (100°, 0.77), III a dense pack (120°, 0.84),
 IV strong imbibition in a loose pack (46°, 0.68); the paper's Ca* = 0.5, seed 7 packings.
 
-    python benchmarks/regime_runs.py [--scene tiny] [--cases I II III IV]
+    python benchmarks/regime_runs.py [--scene tiny] [--cases I II III IV I@0.77] [--batch]
+
+``--batch`` runs the cases as the members of one padded batch (:func:`jwet.coupling.
+simulate.simulate_batch` over their packings: one vmapped flow advance and one batched
+relaxation per coupling step for all members). Case I@0.77 is the paper's drainage trend at
+φ0 = 0.77 (convex P_inj, cavity expansion then fracturing).
 
 Writes benchmarks/results/regimes/<scene>.json (label, reasons, evidence, wall time and its
 split over the coupling pieces per case) and, per case, morphology_<scene>_<case>.png and
@@ -32,13 +37,15 @@ import numpy as np  # noqa: E402
 from jwet.analysis.regimes import REGIMES, classify  # noqa: E402
 from jwet.coupling import simulate as sim  # noqa: E402
 from jwet.flow import interface as fi  # noqa: E402
+from jwet.flow.driver import stack_fluids  # noqa: E402
 from jwet.grains.packing import pack  # noqa: E402
 from jwet.io import load_packing, save_packing, save_simulation  # noqa: E402
 from jwet.plot import plot_invasion_pattern, plot_run_signals  # noqa: E402
 from jwet.scene import scene_by_name  # noqa: E402
 
 HERE = Path(__file__).parent
-CASES = {"I": (140.0, 0.68), "II": (100.0, 0.77), "III": (120.0, 0.84), "IV": (46.0, 0.68)}
+CASES = {"I": (140.0, 0.68), "II": (100.0, 0.77), "III": (120.0, 0.84), "IV": (46.0, 0.68),
+         "I@0.77": (140.0, 0.77)}
 
 
 def packing(scene_name, phi0, seed=7):
@@ -53,7 +60,8 @@ def packing(scene_name, phi0, seed=7):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="tiny")
-    ap.add_argument("--cases", nargs="+", default=list(CASES))
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--batch", action="store_true", help="all cases in one padded batched run")
     args = ap.parse_args(argv)
     out_dir = HERE / "results" / "regimes"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -62,43 +70,65 @@ def main(argv=None):
     doc.update(benchmark="regime_runs", date=time.strftime("%Y-%m-%d %H:%M:%S"), device=str(jax.devices()[0]),
                platform=platform.platform(), cpu_count=os.cpu_count(), dtype="float64", scene=args.scene)
     doc.setdefault("cases", {})
-    for case in args.cases:
-        theta, phi0 = CASES[case]
-        pk = packing(args.scene, phi0)
-        fluid = fi.paper_fluids(theta, fi.rate_for_capillary_number(0.5, pk.scene))
-        t0 = time.perf_counter()
+    pks = {case: packing(args.scene, CASES[case][1]) for case in args.cases}
+    q = fi.rate_for_capillary_number(0.5, next(iter(pks.values())).scene)
+    fluids = {case: fi.paper_fluids(CASES[case][0], q) for case in args.cases}
+    t0 = time.perf_counter()
 
-        def progress(c, case=case, t0=t0):
-            if c.step % 20 == 0:
-                print(f"  {case}: step {c.step} invaded {int(c.flow.n_invaded)} "
-                      f"P* {float(c.flow.inlet_pressure) / (13e-3 / pk.scene.mean_diameter):.2f} "
-                      f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    def progress(c, t0=t0):
+        if c.step % 20 == 0:
+            print(f"  θ {float(c.fluid.contact_angle):g}°: step {c.step} invaded {int(c.flow.n_invaded)} "
+                  f"P* {float(c.flow.inlet_pressure) / (13e-3 / c.scene.mean_diameter):.2f} "
+                  f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
 
-        res = sim.simulate(pk, fluid, progress=progress)
-        wall = time.perf_counter() - t0
-        ev = sim.regime_evidence(res, pk)
-        label, reasons = classify(ev, sim.regime_thresholds(res, pk.scene))
-        gd = 13e-3 / pk.scene.mean_diameter
-        c = res.final
-        doc["cases"][case] = dict(
-            theta=theta, phi0=phi0, n_grains=pk.n_grains, label=label, expected=case, regime_name=REGIMES[label],
-            reasons=reasons, evidence=dataclasses.asdict(ev), status=res.status, coupling_steps=c.step,
-            invaded=int(c.flow.n_invaded), breakthrough_time_s=float(c.flow.time),
-            volume_error_max=float(np.max(np.abs(res.volume_error))), retriangulations=c.retriangulations,
-            phi_outside_start_end=[float(res.phi_outside[0]), float(res.phi_outside[-1])],
-            phi_invaded_end=float(res.phi_invaded[-1]),
-            p_star_first_last=[float(res.inlet_pressure[0] / gd), float(res.inlet_pressure[-1] / gd)],
-            wall_s=wall, timings_s=c.timings)
-        print(json.dumps({case: doc["cases"][case]}, default=float), flush=True)
-        title = f"{args.scene}: θ = {theta:g}°, φ0 = {phi0}: classified {label} ({REGIMES[label]}), expected {case}"
-        plot_invasion_pattern(np.asarray(c.grain_state.position), np.asarray(c.grains.radius), pk.scene,
-                              c.net.invasion.centres, c.flow.pore_state, title=title,
-                              path=out_dir / f"morphology_{args.scene}_{case}.png")
-        plot_run_signals(res, pressure_scale=gd, phi0=phi0, title=title,
-                         path=out_dir / f"signals_{args.scene}_{case}.png")
-        plt.close("all")
-        save_simulation(HERE / ".cache" / f"run_{args.scene}_{case}.h5", res, pk, info=doc["cases"][case])
+    if args.batch:
+        doc["batch"] = dict(cases=args.cases, n_grains_padded=max(pk.n_grains for pk in pks.values()))
+        results = sim.simulate_batch([pks[c] for c in args.cases], stack_fluids([fluids[c] for c in args.cases]),
+                                     progress=progress)
+        doc["batch"]["wall_s"] = time.perf_counter() - t0
+        for case, res in zip(args.cases, results):
+            report(doc, args.scene, out_dir, case, res, pks[case], res.wall_time)
         json_path.write_text(json.dumps(doc, indent=1, default=float))
+        return
+    for case in args.cases:
+        t0 = time.perf_counter()
+        res = sim.simulate(pks[case], fluids[case], progress=progress)
+        report(doc, args.scene, out_dir, case, res, pks[case], time.perf_counter() - t0)
+        json_path.write_text(json.dumps(doc, indent=1, default=float))
+
+
+def report(doc, scene_name, out_dir, case, res, pk, wall):
+    """Classify one run; its JSON entry, figures and HDF5 record."""
+    theta, phi0 = CASES[case]
+    ev = sim.regime_evidence(res, pk)
+    label, reasons = classify(ev, sim.regime_thresholds(res, pk.scene))
+    gd = 13e-3 / pk.scene.mean_diameter
+    c = res.final
+    expected = case.split("@")[0]
+    p_star = res.inlet_pressure / gd
+    fifths = [float(np.mean(part)) for part in np.array_split(p_star, 5)] if p_star.size >= 5 else []
+    doc["cases"][case] = dict(
+        theta=theta, phi0=phi0, n_grains=pk.n_grains, label=label, expected=expected, regime_name=REGIMES[label],
+        reasons=reasons, evidence=dataclasses.asdict(ev), status=res.status, coupling_steps=c.step,
+        invaded=int(c.flow.n_invaded), breakthrough_time_s=float(c.flow.time),
+        volume_error_max=float(np.max(np.abs(res.volume_error))), retriangulations=c.retriangulations,
+        pushed_invasions=c.pushed_invasions, excess_volume_m3=c.excess_volume,
+        phi_outside_start_end=[float(res.phi_outside[0]), float(res.phi_outside[-1])],
+        phi_invaded_end=float(res.phi_invaded[-1]),
+        cavity_area_ratio_series=[float(a / (np.pi * pk.scene.inner_radius ** 2)) for a in res.cavity_area],
+        p_star_first_last=[float(p_star[0]), float(p_star[-1])], p_star_mean_by_fifths=fifths,
+        wall_s=wall, timings_s=c.timings)
+    print(json.dumps({case: doc["cases"][case]}, default=float), flush=True)
+    title = f"{scene_name}: θ = {theta:g}°, φ0 = {phi0}: classified {label} ({REGIMES[label]}), expected {expected}"
+    active = np.asarray(c.grains.active)
+    tag = case.replace("@", "_at_")
+    plot_invasion_pattern(np.asarray(c.grain_state.position)[active], np.asarray(c.grains.radius)[active], pk.scene,
+                          c.net.invasion.centres, c.flow.pore_state, title=title,
+                          path=out_dir / f"morphology_{scene_name}_{tag}.png")
+    plot_run_signals(res, pressure_scale=gd, phi0=phi0, title=title,
+                     path=out_dir / f"signals_{scene_name}_{tag}.png")
+    plt.close("all")
+    save_simulation(HERE / ".cache" / f"run_{scene_name}_{tag}.h5", res, pk, info=doc["cases"][case])
 
 
 if __name__ == "__main__":

@@ -230,7 +230,8 @@ def save_simulation(path: str | Path, result, packing: Packing, info: dict | Non
                           ("pressure_grains", "pressure_grains", "Pa"), ("contact_number", "contact_number", "1")):
             m.create_dataset(k, data=np.asarray(getattr(result, src))).attrs["units"] = u
         sn = f.create_group("snapshots")
-        sn.create_dataset("positions", data=result.positions, compression="gzip").attrs["units"] = "m"
+        active = np.asarray(c.grains.active)          # a padded batch member: its own grains only
+        sn.create_dataset("positions", data=result.positions[:, active], compression="gzip").attrs["units"] = "m"
         sn.create_dataset("pore_states", data=result.pore_states, compression="gzip")
         sn.create_dataset("pore_triangles", data=result.pore_triangles, compression="gzip").attrs["units"] = "m"
         fl = f.create_group("flow")

@@ -137,6 +137,7 @@ class Coupled:
     retriangulations: int = 0
     relax_steps: int = 0
     pushed_invasions: int = 0
+    event_capacity: int | None = None
 
 
 @dataclass
@@ -491,8 +492,11 @@ def coupled_step(c: Coupled, options: CouplingOptions):
     Wall time per piece accumulates in ``c.timings`` (flow, forces, relax, geometry,
     retriangulation, tables) [s]."""
     t = _time.perf_counter()
-    st, rec = fi.flow_chunk(c.net, c.tables, c.fluid, c.flow, n_steps=options.max_flow_steps,
-                            options=options.flow, max_invaded=c.flow.n_invaded + options.invasions_per_step)
+    cap_inv = c.flow.n_invaded + options.invasions_per_step
+    st, rec, c.event_capacity = fi.with_event_room(
+        lambda cap: fi.flow_chunk(c.net, c.tables, c.fluid, c.flow, n_steps=options.max_flow_steps,
+                                  event_capacity=cap, options=options.flow, max_invaded=cap_inv),
+        options.max_flow_steps, c.event_capacity)
     jax.block_until_ready(st)
     c._tick("flow", t)
     if not _after_flow(c, st, options):
@@ -651,8 +655,9 @@ def _unstack(tree, n):
 
 
 @functools.lru_cache(maxsize=None)
-def _batched_flow_chunk(n_steps: int, options: fi.FlowOptions):
+def _batched_flow_chunk(n_steps: int, options: fi.FlowOptions, event_capacity: int | None = None):
     return jax.jit(jax.vmap(lambda net, tb, fl, st, cap: fi.flow_chunk(net, tb, fl, st, n_steps=n_steps,
+                                                                         event_capacity=event_capacity,
                                                                          options=options, max_invaded=cap)))
 
 
@@ -681,7 +686,7 @@ def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial 
         members = [first] + [init_coupled(packing, fluid_i(i), material, options, share_grains_with=first)
                              for i in range(1, n)]
     runs = [_Recorder(m, options.measure_every) for m in members]
-    chunk = _batched_flow_chunk(options.max_flow_steps, options.flow)
+    capacity = None
     t0 = _time.perf_counter()
     while True:
         live = [i for i, r in enumerate(runs) if r.status == "running" and r.c.step < options.max_coupling_steps]
@@ -689,9 +694,12 @@ def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial 
             break
         cs = [runs[i].c for i in live]
         t = _time.perf_counter()
-        st, rec = chunk(_stack([c.net for c in cs]), _stack([c.tables for c in cs]), _stack([c.fluid for c in cs]),
-                        _stack([c.flow for c in cs]),
-                        jnp.asarray([int(c.flow.n_invaded) + options.invasions_per_step for c in cs]))
+        args = (_stack([c.net for c in cs]), _stack([c.tables for c in cs]), _stack([c.fluid for c in cs]),
+                _stack([c.flow for c in cs]), jnp.asarray([int(c.flow.n_invaded) + options.invasions_per_step
+                                                           for c in cs]))
+        st, rec, capacity = fi.with_event_room(
+            lambda cap: _batched_flow_chunk(options.max_flow_steps, options.flow, cap)(*args),
+            options.max_flow_steps, capacity)
         jax.block_until_ready(st)
         dt_flow = (_time.perf_counter() - t) / len(cs)
         moving = []

@@ -122,9 +122,12 @@ def run_interface(net: fi.FlowNetwork, fluid: fi.FluidProperties, options: fi.Fl
     store = {f: [] for f in _STEP_FIELDS + _EVENT_FIELDS}
     t0 = _time.perf_counter()
     chunk_times = []
+    capacity = None
     while int(st.status) == fi.RUNNING and int(st.n_steps) < max_steps:
         tc = _time.perf_counter()
-        st, rec = fi.flow_chunk(net, tables, fluid, st, n_steps=chunk_steps, options=options)
+        st, rec, capacity = fi.with_event_room(
+            lambda cap, st=st: fi.flow_chunk(net, tables, fluid, st, n_steps=chunk_steps, event_capacity=cap,
+                                             options=options), chunk_steps, capacity)
         jax.block_until_ready(st)
         chunk_times.append(_time.perf_counter() - tc)
         _append(store, rec)
@@ -167,9 +170,10 @@ def stack_fluids(fluids) -> fi.FluidProperties:
 
 
 @functools.lru_cache(maxsize=None)
-def _batched_chunk(chunk_steps: int, options: fi.FlowOptions):
-    """One jitted, vmapped flow chunk per (chunk size, options): compiled once per shape."""
-    return jax.jit(jax.vmap(lambda net, tb, fl, s: fi.flow_chunk(net, tb, fl, s, n_steps=chunk_steps, options=options),
+def _batched_chunk(chunk_steps: int, options: fi.FlowOptions, event_capacity: int | None = None):
+    """One jitted, vmapped flow chunk per (chunk size, options, event capacity): compiled once per shape."""
+    return jax.jit(jax.vmap(lambda net, tb, fl, s: fi.flow_chunk(net, tb, fl, s, n_steps=chunk_steps,
+                                                                 event_capacity=event_capacity, options=options),
                             in_axes=(None, 0, 0, 0)))
 
 
@@ -183,7 +187,7 @@ def run_interface_batch(net: fi.FlowNetwork, fluids: fi.FluidProperties, options
     n = int(np.shape(fluids.contact_angle)[0])
     tables = member_tables(net, fluids, options)
     st = jax.vmap(lambda _: fi.init_flow(net))(np.arange(n))
-    chunk = _batched_chunk(chunk_steps, options)
+    capacity = None
     stores = [{f: [] for f in _STEP_FIELDS + _EVENT_FIELDS} for _ in range(n)]
     t0 = _time.perf_counter()
     chunk_times = []
@@ -193,7 +197,8 @@ def run_interface_batch(net: fi.FlowNetwork, fluids: fi.FluidProperties, options
         if not np.any((status == fi.RUNNING) & (steps < max_steps)):
             break
         tc = _time.perf_counter()
-        st, rec = chunk(net, tables, fluids, st)
+        st, rec, capacity = fi.with_event_room(
+            lambda cap, st=st: _batched_chunk(chunk_steps, options, cap)(net, tables, fluids, st), chunk_steps, capacity)
         jax.block_until_ready(st)
         chunk_times.append(_time.perf_counter() - tc)
         for i in range(n):

@@ -772,7 +772,7 @@ def flow_chunk(net: FlowNetwork, tables: PoreTables, fluid: FluidProperties, st:
     event log is nearly full, or — when given — ``n_invaded`` reaches ``max_invaded``, the
     coupling's rule). Returns (state, :class:`FlowRecord` of the chunk)."""
     e = 4 * n_steps if event_capacity is None else int(event_capacity)
-    margin = min(e // 2, 64)
+    margin = e // 4          # room for the events of one more step (many at once after grains move)
     rec0 = _empty_record(n_steps, e, st.front_volume.dtype)
     cap_inv = jnp.iinfo(jnp.int32).max if max_invaded is None else max_invaded
 
@@ -786,6 +786,21 @@ def flow_chunk(net: FlowNetwork, tables: PoreTables, fluid: FluidProperties, st:
         return flow_step(net, tables, fluid, s, r, options)
 
     return jax.lax.while_loop(cond, body, (st, rec0))
+
+
+def with_event_room(run_chunk, n_steps: int, capacity: int | None = None, limit: int = 1 << 18):
+    """Host: ``run_chunk(event_capacity)`` (a pure flow chunk from one state, e.g. a
+    ``functools.partial`` of :func:`flow_chunk`), run again from the same state with 4× the
+    event capacity while its event log overflowed (:data:`ERR_EVENT_LOG`, in any member of a
+    batch): events are records, not a reason to stop a run; the repeat is the same
+    computation with larger buffers. Returns (state, record, capacity used), the capacity to
+    pass next time. Past ``limit`` the overflow is left in the state (reported)."""
+    cap = 4 * n_steps if capacity is None else int(capacity)
+    while True:
+        st, rec = run_chunk(cap)
+        if cap >= limit or not np.any(np.asarray(st.error) & ERR_EVENT_LOG):
+            return st, rec, cap
+        cap *= 4
 
 
 def front_jump(net: FlowNetwork, tables: PoreTables, st: FlowState) -> jax.Array:

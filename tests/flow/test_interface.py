@@ -405,3 +405,30 @@ def test_event_log(ca05):
     assert np.sum(ca05[140.0].event_kind == cap.BURST) > 0.5 * np.sum(
         np.isin(ca05[140.0].event_kind, [cap.BURST, cap.TOUCH, cap.OVERLAP]))
     assert share[46.0] > share[140.0] + 0.3, share
+
+
+def test_event_log_overflow_is_redone_with_more_room(nets):
+    """An event log too small for a chunk is not a reason to stop (a coupled small-scene run
+    once failed on it after the grains moved): with_event_room runs the chunk again from the same state with 4× the room until it fits. The first call at 1
+    slot overflows (ERR_EVENT_LOG); the repeated chunk has no error bit and its steps are
+    those of a chunk with ample room, bit for bit (same pure steps; only where the chunk
+    stops depends on the room)."""
+    net, _, pk = nets[0.68]
+    fluid = fi.paper_fluids(46.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    tables = jax.tree.map(lambda a: a[0], driver.member_tables(net, driver.stack_fluids([fluid]), DEFAULT))
+    st0 = fi.init_flow(net)
+    # every inlet pore just below its v_c: they all fire in the first step (many events at once)
+    front = np.asarray(st0.pore_state) == tr.FRONT
+    vc = np.asarray(fi._Laws(tables, st0, net).vc)
+    v = np.where(front, np.maximum(vc - 1e-9 * np.asarray(net.pore_volume), 0.0), 0.0)
+    st0 = dataclasses.replace(st0, front_volume=jnp.asarray(v), injected_volume=jnp.asarray(v.sum()))
+    run = lambda cap: fi.flow_chunk(net, tables, fluid, st0, n_steps=16, event_capacity=cap, options=DEFAULT)  # noqa: E731
+    small, rec_small = run(1)
+    assert int(rec_small.n_events) > 1 and int(small.error) & fi.ERR_EVENT_LOG
+    st, rec, cap_used = fi.with_event_room(run, 16, 1)
+    assert cap_used > 1 and int(st.error) == 0
+    _, ref = run(4 * cap_used)
+    n = int(rec.n_records)
+    assert n >= 1
+    np.testing.assert_array_equal(np.asarray(rec.time)[:n], np.asarray(ref.time)[:n])
+    np.testing.assert_array_equal(np.asarray(rec.inlet_pressure)[:n], np.asarray(ref.inlet_pressure)[:n])
