@@ -44,7 +44,7 @@ from jwet.plot import plot_invasion_pattern, plot_run_signals  # noqa: E402
 from jwet.scene import scene_by_name  # noqa: E402
 
 HERE = Path(__file__).parent
-CASES = {"I": (140.0, 0.68), "II": (100.0, 0.77), "III": (120.0, 0.84), "IV": (46.0, 0.68),
+CASES = {"I": (140.0, 0.68), "II": (60.0, 0.77), "III": (120.0, 0.84), "IV": (46.0, 0.68),
          "I@0.77": (140.0, 0.77)}
 
 

@@ -62,6 +62,7 @@ from jwet.flow import trapping as tr
 from jwet.grains import dynamics as dyn
 from jwet.network import needs_retriangulation, network_geometry, network_spec, triangulate
 from jwet.network.remap import remap_invaded_fraction, transfer_plan
+from jwet.network.spec import ERR_INVERTED
 from jwet.params import GrainMaterial
 
 
@@ -201,8 +202,10 @@ def grain_facing_pressure(net, tables, st: fi.FlowState, previous) -> jax.Array:
 def reachable_pores(net, st: fi.FlowState, options: CouplingOptions) -> np.ndarray:
     """Pores within ``invasions_per_step + 1`` throats of the invaded cluster (the front and
     the pores it can reach in one flow advance): the rows whose thresholds must follow the
-    grains before the next advance. Padded to one fixed capacity per network (the power of
-    two ≥ P/4: one compilation) by repeating the first id; all pores when more are reachable."""
+    grains before the next advance. Padded by repeating the first id to a power of two, at
+    least min(2^⌈log2 P/4⌉, 512) (one compilation for small networks; on the paper's 13 238
+    pores 512 rows instead of 4096, the table refresh being ~4.6 ms per row there), and
+    doubled as the front grows; all pores when that reaches P."""
     inv = net.invasion
     p = net.n_pores
     nb = np.asarray(inv.neighbors)
@@ -215,8 +218,9 @@ def reachable_pores(net, st: fi.FlowState, options: CouplingOptions) -> np.ndarr
     ids = np.flatnonzero(reach & mask & (state != tr.INVADED) & (state != tr.TRAPPED))
     if ids.size == 0:
         ids = np.array([0])
-    k = min(1 << int(np.ceil(np.log2(max(p // 4, 64)))), p)
-    if ids.size > k:
+    pow2 = lambda n: 1 << int(np.ceil(np.log2(max(n, 1))))  # noqa: E731
+    k = max(min(pow2(max(p // 4, 64)), 512), pow2(ids.size))
+    if k >= p:
         return np.arange(p, dtype=np.int32)
     return np.concatenate([ids, np.full(k - ids.size, ids[0])]).astype(np.int32)
 
@@ -524,18 +528,61 @@ def _after_flow(c: Coupled, st: fi.FlowState, options: CouplingOptions) -> bool:
     return True
 
 
+#: Re-triangulations allowed within one coupling step (grains that travel far in one relaxation).
+MAX_REBUILDS_PER_STEP = 32
+
+
 def _after_relax(c: Coupled, gstate, res, options: CouplingOptions) -> None:
-    """Take the relaxed grains; geometry, volume balance, re-triangulation, tables."""
+    """Take the relaxed grains; geometry, volume balance, re-triangulation, tables.
+
+    The network follows the grains from the old positions x0 to the relaxed ones x1. When
+    the current topology would invert a pore at x1 (a loose pack can move a grain across a
+    pore in one capped relaxation), the fluid cannot be remapped there: the network goes
+    along the straight path x0 + s (x1 − x0) instead, to the last s where the topology is
+    valid (bisection), pays the volume change and re-triangulates there, and goes on from
+    that s with the new topology, until it reaches x1."""
     if res.outcome == dyn.RelaxOutcome.FAILED:
         raise SimulationError(f"grain relaxation failed at coupling step {c.step}: {res.message}")
+    x0 = np.asarray(c.grain_state.position)
+    x1 = np.asarray(gstate.position)
     c.grain_state = gstate
     c.relax_steps = res.steps
+    radii = np.asarray(c.grains.radius)
+    s_done = 0.0
+    for _ in range(MAX_REBUILDS_PER_STEP + 1):
+        geom_end = network_geometry(c.topology, x1, radii, c.spec)
+        if not int(geom_end.error) & ERR_INVERTED:
+            _move_network(c, x1, geom_end, force=False)
+            break
+        lo, hi = s_done, 1.0
+        for _ in range(12):            # the last valid s to 2.4e-4 of the remaining path
+            mid = 0.5 * (lo + hi)
+            g = network_geometry(c.topology, x0 + mid * (x1 - x0), radii, c.spec)
+            lo, hi = (mid, hi) if not int(g.error) & ERR_INVERTED else (lo, mid)
+        if lo <= s_done:
+            raise SimulationError(f"coupling step {c.step}: the pore network inverts at once on the way to the "
+                                  "relaxed positions (no valid intermediate position to re-triangulate at)")
+        xs = x0 + lo * (x1 - x0)
+        _move_network(c, xs, network_geometry(c.topology, xs, radii, c.spec), force=True)
+        s_done = lo
+    else:
+        raise SimulationError(f"coupling step {c.step}: more than {MAX_REBUILDS_PER_STEP} re-triangulations "
+                              "needed to follow one relaxation (lower max_relax_steps)")
     t = _time.perf_counter()
-    new_pos = np.asarray(gstate.position)
+    # after a re-triangulation the old rows belong to other pores; only the reachable rows
+    # are read before they are refreshed again, so the same partial refresh serves
+    c.tables = fi.refresh_tables(c.net, c.fluid, c.tables, reachable_pores(c.net, c.flow, options), options.flow)
+    jax.block_until_ready(c.tables)
+    c._tick("tables", t)
+
+
+def _move_network(c: Coupled, pos, geom_here, force: bool) -> None:
+    """The network at grain positions ``pos`` (its geometry on the current topology given):
+    pay the volume change, then re-triangulate when the trigger fires (or ``force``)."""
+    t = _time.perf_counter()
     radii = np.asarray(c.grains.radius)
     old_vol = np.asarray(c.net.pore_volume)
-    geom_here = network_geometry(c.topology, new_pos, radii, c.spec)
-    net_here = flow_network(c.topology, geom_here, new_pos, radii, c.spec)
+    net_here = flow_network(c.topology, geom_here, pos, radii, c.spec)
     st, paid, excess, pushed = _pay_volume_change(c.flow, old_vol, np.asarray(net_here.pore_volume),
                                                   c.fluid.injection_rate, net_here)
     c.geometry, c.net, c.flow = geom_here, net_here, st
@@ -543,17 +590,12 @@ def _after_relax(c: Coupled, gstate, res, options: CouplingOptions) -> None:
     c.excess_volume += excess
     c.pushed_invasions += pushed
     t = c._tick("geometry", t)
-    if bool(needs_retriangulation(c.topology, geom_here, new_pos, c.grains.radius, c.spec)):
-        topo, geom, net, st = _rebuild_network(c, new_pos)
+    if force or bool(needs_retriangulation(c.topology, geom_here, pos, c.grains.radius, c.spec)):
+        topo, geom, net, st = _rebuild_network(c, pos)
         c.retriangulations += 1
-        c.pore_pressure = _remap_pressure(c, topo, new_pos)
+        c.pore_pressure = _remap_pressure(c, topo, pos)
         c.topology, c.geometry, c.net, c.flow = topo, geom, net, st
-        t = c._tick("retriangulation", t)
-    # after a re-triangulation the old rows belong to other pores; only the reachable rows
-    # are read before they are refreshed again, so the same partial refresh serves
-    c.tables = fi.refresh_tables(c.net, c.fluid, c.tables, reachable_pores(c.net, c.flow, options), options.flow)
-    jax.block_until_ready(c.tables)
-    c._tick("tables", t)
+        c._tick("retriangulation", t)
 
 
 def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None = None,

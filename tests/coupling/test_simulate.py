@@ -10,6 +10,7 @@
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -214,3 +215,36 @@ def test_retriangulation_keeps_the_fluid_of_trapped_pores(loose):
     held2 = float(np.sum(st2.front_volume) + np.sum(np.where(np.asarray(st2.pore_state) == tr.INVADED,
                                                              np.asarray(net2.pore_volume), 0.0)))
     np.testing.assert_allclose(held2, held, rtol=1e-12)
+
+
+def test_network_follows_grains_that_travel_far_in_one_relaxation(loose):
+    """A loose pack can move grains so far in one capped relaxation that the old topology
+    inverts pores at the new positions, where the fluid cannot be remapped (a small-scene
+    46° run once stopped on it). The network then goes along the straight path to the
+    new positions, re-triangulating at the last valid point each time. Checked with every
+    grain turned 25° about the port in one "relaxation" (rim pores invert, the ghost ring
+    stays): several re-triangulations, a valid network at the end, and the fluid volume
+    kept to 1e-9 relative (remaps of a few 1e-12 each, the front clip within 1e-7 of a pore)."""
+    from jwet.flow import trapping as tr
+    from jwet.grains import dynamics as dyn
+    from jwet.network import network_geometry
+
+    pk, fluid = loose
+    c = sim.init_coupled(pk, fluid)
+    net = c.net
+    vol = np.asarray(net.pore_volume)
+    inlet = np.asarray(net.invasion.pore_inlet) & np.asarray(net.invasion.pore_mask)
+    st = fi.invade(net, c.flow, inlet)
+    v = np.where(np.asarray(st.pore_state) == tr.FRONT, 0.5 * vol, 0.0)
+    c.flow = dataclasses.replace(st, front_volume=v, injected_volume=float(v.sum() + vol[inlet].sum()),
+                                 invaded_volume=float(vol[inlet].sum()))
+    a = np.deg2rad(25.0)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    x1 = np.asarray(c.grain_state.position) @ rot.T
+    assert int(network_geometry(c.topology, x1, np.asarray(c.grains.radius), c.spec).error) != 0
+    moved = c.grain_state.replace(position=jnp.asarray(x1))
+    sim._after_relax(c, moved, dyn.RelaxResult(dyn.RelaxOutcome.CONVERGED, 1, 0.0, 0, 0), sim.CouplingOptions())
+    assert c.retriangulations >= 2
+    assert int(network_geometry(c.topology, x1, np.asarray(c.grains.radius), c.spec).error) == 0
+    np.testing.assert_allclose(np.asarray(c.topology.reference_positions), x1)
+    assert abs(float(c.flow.volume_error())) < 1e-9
