@@ -62,6 +62,8 @@ def main(argv=None):
     ap.add_argument("--scene", default="tiny")
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     ap.add_argument("--batch", action="store_true", help="all cases in one padded batched run")
+    ap.add_argument("--max-steps", type=int, default=None,
+                    help="cap on coupling steps (the run is classified on the evidence so far)")
     args = ap.parse_args(argv)
     out_dir = HERE / "results" / "regimes"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -73,6 +75,7 @@ def main(argv=None):
     pks = {case: packing(args.scene, CASES[case][1]) for case in args.cases}
     q = fi.rate_for_capillary_number(0.5, next(iter(pks.values())).scene)
     fluids = {case: fi.paper_fluids(CASES[case][0], q) for case in args.cases}
+    options = sim.CouplingOptions() if args.max_steps is None else sim.CouplingOptions(max_coupling_steps=args.max_steps)
     t0 = time.perf_counter()
 
     def progress(c, t0=t0):
@@ -84,7 +87,7 @@ def main(argv=None):
     if args.batch:
         doc["batch"] = dict(cases=args.cases, n_grains_padded=max(pk.n_grains for pk in pks.values()))
         results = sim.simulate_batch([pks[c] for c in args.cases], stack_fluids([fluids[c] for c in args.cases]),
-                                     progress=progress)
+                                     options=options, progress=progress)
         doc["batch"]["wall_s"] = time.perf_counter() - t0
         for case, res in zip(args.cases, results):
             report(doc, args.scene, out_dir, case, res, pks[case], res.wall_time)
@@ -92,7 +95,7 @@ def main(argv=None):
         return
     for case in args.cases:
         t0 = time.perf_counter()
-        res = sim.simulate(pks[case], fluids[case], progress=progress)
+        res = sim.simulate(pks[case], fluids[case], options=options, progress=progress)
         report(doc, args.scene, out_dir, case, res, pks[case], time.perf_counter() - t0)
         json_path.write_text(json.dumps(doc, indent=1, default=float))
 
