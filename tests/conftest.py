@@ -24,17 +24,32 @@ def tiny_packings():
     return {phi: pack(scene, phi, seed=7) for phi in (0.68, 0.84)}
 
 
+#: Memory mappings of this process above which compiled code is released (Linux's default
+#: limit, vm.max_map_count, is 65530; one test module adds at most ~9000, measured).
+MAX_MAPPINGS = 30_000
+
+
+def _n_mappings() -> int:
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:          # not Linux: release after every module
+        return MAX_MAPPINGS + 1
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_code():
-    """Drop JAX's compiled executables after each test module.
+    """Drop JAX's compiled executables after a test module when the process holds many.
 
     The default run compiles some thousands of XLA programs in one process; on this CPU the
     JIT's code mappings then ran out (LLVM "Cannot allocate memory", then a segfault at 87 %
-    of the run). Clearing the caches between modules frees them; a module recompiles what
-    it shares with another (a few seconds in all).
+    of the run). Clearing the caches frees them. Clearing after every module made each
+    module recompile what it shares with the others (the coupled run alone, ~80 s), so the
+    caches are cleared only past ``MAX_MAPPINGS`` mappings.
     """
     yield
-    import gc
+    if _n_mappings() > MAX_MAPPINGS:
+        import gc
 
-    jax.clear_caches()
-    gc.collect()
+        jax.clear_caches()
+        gc.collect()

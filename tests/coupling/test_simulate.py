@@ -82,6 +82,7 @@ def test_drainage_pushes_grains_and_compacts_the_loose_pack(moving_run):
     assert np.all(np.isfinite(res.tau_max)) and np.all(np.isfinite(res.contact_number))
 
 
+@pytest.mark.slow   # ~60 s; run with -m slow (passed in the last full run, see the issue note)
 def test_restart_is_bit_identical(loose, tmp_path):
     """A run stopped after 3 coupling steps, written to a checkpoint, read back and run to
     6 steps equals the uninterrupted 6-step run bit for bit (same CPU, same software)."""
@@ -122,6 +123,7 @@ def test_batch_of_two_equals_runs_apart(tiny_packings):
                                    np.asarray(apart.final.grain_state.position), rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow   # ~80 s; run with -m slow (passed in the last full run, see the issue note)
 def test_padded_batch_of_two_packings_equals_runs_apart(tiny_packings):
     """simulate_batch over (140°, φ0 0.84) and (120°, φ0 0.68): members with different grain
     counts (222 and 180) padded to one size (the loose member's 42 extra grains parked
