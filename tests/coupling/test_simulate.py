@@ -193,6 +193,27 @@ def test_fluid_pushed_out_by_grains_invades_the_fronts(tiny_packings):
     assert int(st2.n_invaded) == int(st.n_invaded) + pushed
 
 
+def _inlet_fan_invaded(c, trap_one_front=False) -> float:
+    """Put ``c`` in a state with fluid in it: the inlet pores invaded, their front neighbours
+    half full (one of them trapped, if asked), the ledger equal to the fluid held. Returns
+    the held volume [m³]."""
+    from jwet.flow import trapping as tr
+
+    net = c.net
+    vol = np.asarray(net.pore_volume)
+    inlet = np.asarray(net.invasion.pore_inlet) & np.asarray(net.invasion.pore_mask)
+    st = fi.invade(net, c.flow, inlet)
+    state = np.asarray(st.pore_state).copy()
+    fronts = state == tr.FRONT
+    if trap_one_front:
+        state[np.flatnonzero(fronts)[0]] = tr.TRAPPED
+    v = np.where(fronts, 0.5 * vol, 0.0)
+    held = float(v.sum() + vol[inlet].sum())
+    c.flow = dataclasses.replace(st, pore_state=state, front_volume=v, injected_volume=held,
+                                 invaded_volume=float(vol[inlet].sum()))
+    return held
+
+
 def test_retriangulation_keeps_the_fluid_of_trapped_pores(loose):
     """A front pore cut off from the outlet (trapped) keeps the invading fluid it held; the
     volume-conserving remap at a re-triangulation must carry it too (it once dropped it: a
@@ -202,17 +223,7 @@ def test_retriangulation_keeps_the_fluid_of_trapped_pores(loose):
 
     pk, fluid = loose
     c = sim.init_coupled(pk, fluid)
-    net = c.net
-    vol = np.asarray(net.pore_volume)
-    inlet = np.asarray(net.invasion.pore_inlet) & np.asarray(net.invasion.pore_mask)
-    st = fi.invade(net, c.flow, inlet)
-    state = np.asarray(st.pore_state).copy()
-    fronts = np.flatnonzero(state == tr.FRONT)
-    state[fronts[0]] = tr.TRAPPED
-    v = np.where(np.isin(np.arange(vol.size), fronts), 0.5 * vol, 0.0)
-    held = float(v.sum() + vol[inlet].sum())
-    c.flow = dataclasses.replace(st, pore_state=state, front_volume=v, injected_volume=held,
-                                 invaded_volume=float(vol[inlet].sum()))
+    held = _inlet_fan_invaded(c, trap_one_front=True)
     _, _, net2, st2 = sim._rebuild_network(c, np.asarray(c.grain_state.position))
     held2 = float(np.sum(st2.front_volume) + np.sum(np.where(np.asarray(st2.pore_state) == tr.INVADED,
                                                              np.asarray(net2.pore_volume), 0.0)))
@@ -227,19 +238,12 @@ def test_network_follows_grains_that_travel_far_in_one_relaxation(loose):
     grain turned 25° about the port in one "relaxation" (rim pores invert, the ghost ring
     stays): several re-triangulations, a valid network at the end, and the fluid volume
     kept to 1e-9 relative (remaps of a few 1e-12 each, the front clip within 1e-7 of a pore)."""
-    from jwet.flow import trapping as tr
     from jwet.grains import dynamics as dyn
     from jwet.network import network_geometry
 
     pk, fluid = loose
     c = sim.init_coupled(pk, fluid)
-    net = c.net
-    vol = np.asarray(net.pore_volume)
-    inlet = np.asarray(net.invasion.pore_inlet) & np.asarray(net.invasion.pore_mask)
-    st = fi.invade(net, c.flow, inlet)
-    v = np.where(np.asarray(st.pore_state) == tr.FRONT, 0.5 * vol, 0.0)
-    c.flow = dataclasses.replace(st, front_volume=v, injected_volume=float(v.sum() + vol[inlet].sum()),
-                                 invaded_volume=float(vol[inlet].sum()))
+    _inlet_fan_invaded(c)
     a = np.deg2rad(25.0)
     rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
     x1 = np.asarray(c.grain_state.position) @ rot.T
