@@ -335,8 +335,10 @@ def _pay_volume_change(st: fi.FlowState, old_vol, new_vol, rate, net=None):
     invaded volume; what they cannot give is filled by the next injected fluid (the clock
     advances by the remainder/Q with nothing else moving). Invading fluid pushed out — the
     invaded pores shrink, or a front pore shrinks below the volume it holds (grains dragged
-    into the invading fluid, capillary compaction) — goes into the free room of the front
-    pores in proportion to it; when it is more than that room, it fills the fronts, which
+    into the invading fluid, capillary compaction), or a trapped pore squeezed below the
+    invading fluid it holds (that fluid is joined to the invaded cluster) — goes into the
+    free room of the front pores in proportion to it; when it is more than that room, it
+    fills the fronts, which
     are then invaded (:func:`jwet.flow.interface.invade`: their neighbours become fronts,
     with room of their own), and so on until it fits (``net`` given). What has nowhere to
     go (no untrapped front left) is returned as ``excess`` (kept in the ledger and
@@ -346,9 +348,12 @@ def _pay_volume_change(st: fi.FlowState, old_vol, new_vol, rate, net=None):
     state = np.asarray(st.pore_state)
     invaded = state == tr.INVADED
     front = state == tr.FRONT
+    holds = front | (state == tr.TRAPPED)
     d_inv = float(np.sum(np.where(invaded, new_vol - old_vol, 0.0)))
     v = np.asarray(st.front_volume).copy()
-    over = np.where(front, np.maximum(v - new_vol, 0.0), 0.0)      # fronts now holding more than they can
+    # fronts, and trapped pores (their invading fluid touches the invaded cluster; only the
+    # defending fluid is cut off), now holding more invading fluid than they can
+    over = np.where(holds, np.maximum(v - new_vol, 0.0), 0.0)
     v = v - over
     surplus = float(over.sum()) + max(-d_inv, 0.0)
     from_injection = 0.0

@@ -254,3 +254,29 @@ def test_network_follows_grains_that_travel_far_in_one_relaxation(loose):
     assert int(network_geometry(c.topology, x1, np.asarray(c.grains.radius), c.spec).error) == 0
     np.testing.assert_allclose(np.asarray(c.topology.reference_positions), x1)
     assert abs(float(c.flow.volume_error())) < 1e-9
+
+
+def test_fluid_squeezed_out_of_a_trapped_pore_goes_to_the_fronts(loose):
+    """A trapped pore (its defending fluid cut off) still holds invading fluid joined to the
+    invaded cluster. Grains that squeeze it below that volume push the fluid back into the
+    cluster, so into the fronts' room, like an over-full front. It was once clipped at the
+    next re-triangulation instead: a 2.2e-4 loss in the small 46° run (step 53). Checked by
+    shrinking the trapped pore to a quarter of its volume (it held a half): the trapped
+    pore is left full, and the held volume equals the injected one to 1e-12 relative."""
+    from jwet.flow import trapping as tr
+
+    pk, fluid = loose
+    c = sim.init_coupled(pk, fluid)
+    held = _inlet_fan_invaded(c, trap_one_front=True)
+    vol = np.asarray(c.net.pore_volume)
+    state = np.asarray(c.flow.pore_state)
+    trapped = np.flatnonzero(state == tr.TRAPPED)[0]
+    new_vol = vol.copy()
+    new_vol[trapped] *= 0.25
+    st2, paid, excess, pushed = sim._pay_volume_change(c.flow, vol, new_vol, 1e-9, c.net)
+    assert paid == 0.0 and excess == 0.0 and pushed == 0
+    v2 = np.asarray(st2.front_volume)
+    np.testing.assert_allclose(v2[trapped], new_vol[trapped], rtol=1e-12)
+    held2 = float(v2.sum() + np.sum(np.where(np.asarray(st2.pore_state) == tr.INVADED, new_vol, 0.0)))
+    np.testing.assert_allclose(held2, held, rtol=1e-12)
+    np.testing.assert_allclose(float(st2.volume_error()), 0.0, atol=1e-12)
