@@ -581,6 +581,13 @@ def _after_relax(c: Coupled, gstate, res, options: CouplingOptions) -> None:
     c._tick("tables", t)
 
 
+def _typed_like(ref: fi.FlowState, st: fi.FlowState) -> fi.FlowState:
+    """``st`` with every field in the dtype of ``ref``'s, and strongly typed: host edits
+    (Python floats, numpy arrays) must not change the jitted flow's input types, or each
+    changed field recompiles the flow chunk (a weak-typed ``invaded_volume`` once did)."""
+    return jax.tree.map(lambda a, b: jnp.asarray(b, dtype=jnp.asarray(a).dtype), ref, st)
+
+
 def _move_network(c: Coupled, pos, geom_here, force: bool) -> None:
     """The network at grain positions ``pos`` (its geometry on the current topology given):
     pay the volume change, then re-triangulate when the trigger fires (or ``force``)."""
@@ -590,7 +597,7 @@ def _move_network(c: Coupled, pos, geom_here, force: bool) -> None:
     net_here = flow_network(c.topology, geom_here, pos, radii, c.spec)
     st, paid, excess, pushed = _pay_volume_change(c.flow, old_vol, np.asarray(net_here.pore_volume),
                                                   c.fluid.injection_rate, net_here)
-    c.geometry, c.net, c.flow = geom_here, net_here, st
+    c.geometry, c.net, c.flow = geom_here, net_here, _typed_like(c.flow, st)
     c.cavity_fill_volume += paid
     c.excess_volume += excess
     c.pushed_invasions += pushed
@@ -599,7 +606,7 @@ def _move_network(c: Coupled, pos, geom_here, force: bool) -> None:
         topo, geom, net, st = _rebuild_network(c, pos)
         c.retriangulations += 1
         c.pore_pressure = _remap_pressure(c, topo, pos)
-        c.topology, c.geometry, c.net, c.flow = topo, geom, net, st
+        c.topology, c.geometry, c.net, c.flow = topo, geom, net, _typed_like(c.flow, st)
         c._tick("retriangulation", t)
 
 
