@@ -480,9 +480,18 @@ def _evaluate(net, laws, fluid, st, dt, options, roles) -> _Eval:
     """Backward-Euler step of length Δt with the complementarity v ≥ 0 settled.
 
     Active set: pin the pores at v = 0 whose flux would be negative, release pinned pores
-    whose drive is positive, re-solve; at most ``max_pin_iter`` passes (the last set is
-    kept). A solve that finds the inlet cut off releases every pin: at constant Q the
-    pressure rises until some meniscus moves.
+    whose drive is positive, re-solve; at most ``max_pin_iter`` passes. A solve that finds
+    the inlet cut off releases every pin: at constant Q the pressure rises until some
+    meniscus moves.
+
+    The passes can cycle: the drive of a pinned pore is measured with its menisci closed,
+    and once released its meniscus throats join its invaded neighbours through the meniscus
+    node, which can reverse the flux (seen in the small 46° coupled run: drive +3e-10 m³/s
+    pinned, −2.8e-11 m³/s released, alternating). So the last allowed pass pins what the
+    pass before would pin and releases nothing ("the pin wins"): a front pore at v = 0
+    never ends a step below it (it once ended at −1.5 % of its volume, fluid the
+    coupling's remap then clipped), at the price of a meniscus held at v = 0 for that step
+    although its closed-meniscus drive is positive; the next step tries to release it again.
     """
     inv = net.invasion
     is_front = (st.pore_state == tr.FRONT) & inv.pore_mask
@@ -507,8 +516,9 @@ def _evaluate(net, laws, fluid, st, dt, options, roles) -> _Eval:
         return jnp.any(cand != pinned) & (it < options.max_pin_iter)
 
     def body(c):
-        it, (_, cand, *_) = c
-        return it + 1, once(cand)
+        it, (pinned, cand, *_) = c
+        last_pass = it >= options.max_pin_iter - 1          # the pin wins (docstring)
+        return it + 1, once(jnp.where(last_pass, pinned | cand, cand))
 
     it, (pinned, _, pres, q, v_new, serr) = jax.lax.while_loop(cond, body, (jnp.int32(1), once(st.pinned)))
     v_new = jnp.where(is_front, v_new, st.front_volume)

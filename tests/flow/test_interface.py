@@ -432,3 +432,26 @@ def test_event_log_overflow_is_redone_with_more_room(nets):
     assert n >= 1
     np.testing.assert_array_equal(np.asarray(rec.time)[:n], np.asarray(ref.time)[:n])
     np.testing.assert_array_equal(np.asarray(rec.inlet_pressure)[:n], np.asarray(ref.inlet_pressure)[:n])
+
+
+def test_a_pinned_pore_never_ends_a_step_below_empty():
+    """The pinning rule's passes can cycle on one pore: pinned at v = 0 its drive (menisci
+    closed) is positive, released its flux is negative. The state is a real one, step 72
+    of the small-scene 46° loose coupled run (tests/data, a jwet checkpoint): its pore 254
+    recedes to v = 0 and is pinned, and the next flow step alternated pinned/released until
+    the pass cap, ending at v = −1.69e-13 m³ (−1.5 % of the pore), fluid the coupling's
+    remap then clipped. With "the pin wins" the flow to the next invasion keeps every front
+    volume ≥ 0 exactly (a pinned pore's v is not changed) and the volume to the solve's
+    residual (1e-8 relative, the coupled runs' bound)."""
+    from pathlib import Path
+
+    from jwet.io import load_checkpoint
+
+    c, _, _, _, opts = load_checkpoint(Path(__file__).parent.parent / "data" / "small_46deg_step72_checkpoint.h5")
+    st = c.flow
+    st2, _ = fi.flow_chunk(c.net, c.tables, c.fluid, st, n_steps=64, event_capacity=1024, options=opts.flow,
+                           max_invaded=int(st.n_invaded) + 1)
+    assert int(st2.n_invaded) == int(st.n_invaded) + 1 and int(st2.error) == 0
+    front = np.asarray(st2.pore_state) == tr.FRONT
+    assert np.all(np.asarray(st2.front_volume)[front] >= 0.0)
+    assert abs(float(st2.volume_error())) < 1e-8
