@@ -1,7 +1,8 @@
 """One coupled run per invasion regime, classified automatically.
 
 The (θ, φ0) pairs where the paper puts each regime (Meng et al. 2020, Fig. 1): I drainage in
-a loose pack (140°, 0.68), II weak wetting (100°, 0.77), III a dense pack (120°, 0.84),
+a loose pack (140°, 0.68), II weak wetting (90°, 0.77; at 60° and 80° the small scene runs
+under suction), III a dense pack (120°, 0.84),
 IV strong imbibition in a loose pack (46°, 0.68); the paper's Ca* = 0.5, seed 7 packings.
 
     python benchmarks/regime_runs.py [--scene tiny] [--cases I II III IV I@0.77] [--batch]
@@ -44,7 +45,7 @@ from jwet.plot import plot_invasion_pattern, plot_run_signals  # noqa: E402
 from jwet.scene import scene_by_name  # noqa: E402
 
 HERE = Path(__file__).parent
-CASES = {"I": (140.0, 0.68), "II": (60.0, 0.77), "III": (120.0, 0.84), "IV": (46.0, 0.68),
+CASES = {"I": (140.0, 0.68), "II": (90.0, 0.77), "III": (120.0, 0.84), "IV": (46.0, 0.68),
          "I@0.77": (140.0, 0.77)}
 
 
@@ -91,13 +92,22 @@ def main(argv=None):
         doc["batch"]["wall_s"] = time.perf_counter() - t0
         for case, res in zip(args.cases, results):
             report(doc, args.scene, out_dir, case, res, pks[case], res.wall_time)
-        json_path.write_text(json.dumps(doc, indent=1, default=float))
+        _write(json_path, doc, args.cases)
         return
     for case in args.cases:
         t0 = time.perf_counter()
         res = sim.simulate(pks[case], fluids[case], options=options, progress=progress)
         report(doc, args.scene, out_dir, case, res, pks[case], time.perf_counter() - t0)
-        json_path.write_text(json.dumps(doc, indent=1, default=float))
+        _write(json_path, doc, [case])
+
+
+def _write(json_path, doc, cases):
+    """Write this run's ``cases`` into the file as it is now (runs of other cases may have
+    written it since this one started)."""
+    now = json.loads(json_path.read_text()) if json_path.exists() else {"cases": {}}
+    now.update({k: v for k, v in doc.items() if k != "cases"})
+    now.setdefault("cases", {}).update({c: doc["cases"][c] for c in cases})
+    json_path.write_text(json.dumps(now, indent=1, default=float))
 
 
 def report(doc, scene_name, out_dir, case, res, pk, wall):

@@ -1,4 +1,4 @@
-"""Measures of an invasion pattern: box-counting dimension, front roughness, trapping.
+"""Measures of an invasion pattern: box-counting dimension, front roughness, finger width, trapping.
 
 Host-side numpy (the measures are taken once per saved frame; nothing here is differentiated).
 Inputs are the pore centres ``points`` (P, 2) [m], the pore void areas ``areas`` (P,) [m²] and
@@ -38,6 +38,19 @@ Front roughness (:func:`front_roughness`)
     a compact disk, ≪ 1 for fingers. The *front radius* of each of ``n_sectors`` equal angular
     sectors is the largest r_i of the invaded pores whose centres lie in it (R_in where there
     is none); its coefficient of variation std/mean measures the front's angular roughness.
+
+Finger width (:func:`finger_width`)
+    Rings about the centre, of width Δr (default two element sizes s), from 2 R_in (past the
+    port and its cavity) to 0.8 of the pattern's reach (short of the tips). In ring k the
+    invaded area A_k is the sum of the selected pores' areas whose centres lie in it, and the
+    number of fingers n_k is the number of separate runs of invaded angular bins (bins of
+    arc s at the ring's mid radius; a single empty bin between invaded ones is a hole, not a
+    gap). The ring's width w_k = A_k / (Δr n_k) is the invaded area per finger per unit of
+    radius: the mean width of radial fingers, and 2πr for a ring invaded all round (n_k
+    counts no gap, w_k = 2πr). The width is the median of w_k over the rings holding
+    invaded pores. Oblique or branching fingers read wider (a finger crossing a ring at an
+    angle α covers Δr/cos α of it). Three straight radial fingers 2, 4, 8 and 16 pore
+    spacings wide on a jittered lattice read 2.06, 4.05, 8.04 and 16.2 spacings (tests).
 
 Trapping (:func:`trapped_fraction`)
     trapped / (invaded + trapped) pores, with the pore states of :mod:`jwet.flow.trapping`.
@@ -261,6 +274,53 @@ def front_roughness(points, areas, mask, r_in, r_out, *, centre=(0.0, 0.0), n_se
     return FrontStats(r_max=r_max, rim_fraction=r_max / r_out, compactness=compactness,
                       front_radius_mean=mean, front_radius_std=std, front_cv=std / mean,
                       sector_radius=sector_radius)
+
+
+def finger_width(points, areas, mask, r_in, *, centre=(0.0, 0.0), ring_width=None, inner=2.0, outer=0.8):
+    """Mean width of the invading fingers [m] (module docstring, "Finger width"), or NaN
+    when the pattern is too short to have rings (fewer than 2 between its bounds).
+
+    Rings of width ``ring_width`` (default: 2 element sizes) from ``inner`` R_in to
+    ``outer`` × the pattern's reach; per ring, w_k = A_k / (Δr n_k), the invaded area over
+    the ring width and the number of separate fingers crossing it; the median over rings.
+    """
+    if areas is None:
+        raise ValueError("finger_width needs the pore areas")
+    if not r_in > 0:
+        raise ValueError(f"need r_in > 0, got {r_in}")
+    pts, r_eq = _selected(points, areas, mask)
+    if len(pts) < 2:
+        return math.nan
+    a = math.pi * r_eq**2
+    s = element_size(pts, r_eq)
+    dr = 2.0 * s if ring_width is None else float(ring_width)
+    if not dr > 0:
+        raise ValueError("ring_width must be positive")
+    rel = pts - np.asarray(centre, dtype=float)
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    theta = np.mod(np.arctan2(rel[:, 1], rel[:, 0]), 2 * math.pi)
+    r_lo, r_hi = inner * r_in, outer * float(np.max(r + r_eq))
+    n_rings = int((r_hi - r_lo) // dr)
+    if n_rings < 2:
+        return math.nan
+    widths = []
+    for k in range(n_rings):
+        sel = (r >= r_lo + k * dr) & (r < r_lo + (k + 1) * dr)
+        if not np.any(sel):
+            continue
+        r_mid = r_lo + (k + 0.5) * dr
+        n_bins = max(int(2 * math.pi * r_mid / s), 3)
+        occupied = np.zeros(n_bins, bool)
+        occupied[np.minimum((theta[sel] / (2 * math.pi) * n_bins).astype(np.int64), n_bins - 1)] = True
+        # a single empty bin between two occupied ones is a hole in a finger, not a gap
+        holes = ~occupied & np.roll(occupied, 1) & np.roll(occupied, -1)
+        occupied |= holes
+        starts = int(np.sum(occupied & ~np.roll(occupied, 1)))
+        if starts == 0:          # the whole ring is invaded: one "finger" as wide as the ring
+            widths.append(2 * math.pi * r_mid)
+            continue
+        widths.append(float(a[sel].sum()) / (dr * starts))
+    return float(np.median(widths)) if widths else math.nan
 
 
 def trapped_fraction(state, valid=None):

@@ -662,9 +662,10 @@ def regime_evidence(result: SimulationResult, packing, gamma=13e-3):
     (mean weighted by duration); cavity area (port + invaded port-fan pores) over the
     port area at the end (see :func:`measures`); Δφ the change
     of φ outside the cavity (φ inside the interface minus φ0 when the mean P* < 0, as the
-    paper measures capillary compaction); box-counting dimension of the invaded pores.
+    paper measures capillary compaction); box-counting dimension and finger width
+    (:func:`jwet.analysis.patterns.finger_width`, in d) of the invaded pores.
     """
-    from jwet.analysis.patterns import box_counting_dimension
+    from jwet.analysis.patterns import box_counting_dimension, finger_width
     from jwet.analysis.regimes import RegimeEvidence
 
     scene = packing.scene
@@ -687,12 +688,14 @@ def regime_evidence(result: SimulationResult, packing, gamma=13e-3):
                                            np.abs(np.asarray(c.geometry.pore_cell_area)), inv)[0])
     except ValueError:
         dim = float("nan")
+    width = finger_width(np.asarray(c.net.pore_coords), np.abs(np.asarray(c.geometry.pore_cell_area)), inv,
+                         scene.inner_radius) / d
     return RegimeEvidence(
         max_grain_displacement=float(disp.max()), median_grain_displacement=float(np.median(disp)),
         min_injection_pressure_star=float(p_star.min()), final_injection_pressure_star=float(p_star[-1]),
         mean_injection_pressure_star=mean_p,
         cavity_area_ratio=float(result.cavity_area[-1] / (np.pi * scene.inner_radius ** 2)),
-        packing_density_change=dphi, fractal_dimension=dim,
+        packing_density_change=dphi, finger_width=width, fractal_dimension=dim,
         contact_angle_deg=float(c.fluid.contact_angle))
 
 

@@ -162,3 +162,39 @@ def test_trapped_fraction():
     batch = np.stack([state, np.full(len(state), DEFENDING)])
     out = pa.trapped_fraction(batch)
     assert out[0] == pytest.approx(0.25) and math.isnan(out[1])  # nothing invaded: NaN
+
+
+@pytest.mark.parametrize("half_width", [2, 4])
+def test_finger_width_of_straight_fingers(lattice, half_width):
+    """Three radial fingers of width 2·half_width pore spacings: the measured width is
+    that width to 10 % (measured 1.4 % and 0.5 %; the tiles of a jittered lattice along a
+    finger's edge are in or out by their centres, up to ±half a spacing per edge)."""
+    pts, area = lattice
+    r = np.hypot(*pts.T)
+    finger = np.zeros(len(pts), bool)
+    for phi in (0.0, 2.1, 4.2):
+        along = pts @ np.array([math.cos(phi), math.sin(phi)])
+        across = pts @ np.array([-math.sin(phi), math.cos(phi)])
+        finger |= (along > 0) & (np.abs(across) < half_width * SPACING)
+    mask = (r > R_IN) & (r < R_OUT) & finger
+    w = pa.finger_width(pts, area, mask, R_IN)
+    assert w == pytest.approx(2 * half_width * SPACING, rel=0.1)
+
+
+def test_finger_width_of_a_compact_pattern_is_its_circumference(lattice):
+    """A filled disk has no gap in any ring: each ring is one finger as wide as the ring,
+    so the width is the median ring circumference, far above any finger (here > 20 mm,
+    the 5 d threshold of the classifier being 1.5 mm)."""
+    pts, area = lattice
+    r = np.hypot(*pts.T)
+    w = pa.finger_width(pts, area, (r > R_IN) & (r < 8e-3), R_IN)
+    assert w > 20e-3
+
+
+def test_finger_width_short_pattern_and_errors(lattice):
+    pts, area = lattice
+    r = np.hypot(*pts.T)
+    assert math.isnan(pa.finger_width(pts, area, (r > R_IN) & (r < 1.2e-3), R_IN))
+    assert math.isnan(pa.finger_width(pts, area, np.zeros(len(pts), bool), R_IN))
+    with pytest.raises(ValueError, match="areas"):
+        pa.finger_width(pts, None, r < 5e-3, R_IN)

@@ -30,7 +30,7 @@ def test_hdf5_round_trip_and_consistency(dense, exported):
     assert d["pore.coords"].shape == (n_p, 3)
     assert all(len(v) == n_p for k, v in d.items() if k.startswith("pore."))
     assert all(len(v) == n_t for k, v in d.items() if k.startswith("throat."))
-    t, s = dense.topo, dense.spec
+    t = dense.topo
     assert n_t == int(t.n_throats)
     assert n_p == int(t.n_pores) + 1 + int(t.throat_outlet.sum())
     assert d["pore.inlet"].sum() == 1 and d["pore.outlet"].sum() == int(t.throat_outlet.sum())
