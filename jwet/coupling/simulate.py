@@ -340,10 +340,9 @@ def _pay_volume_change(st: fi.FlowState, old_vol, new_vol, rate, net=None):
     free room of the front pores in proportion to it; when it is more than that room, it
     fills the fronts, which are then invaded (:func:`jwet.flow.interface.invade`: their
     neighbours become fronts, with room of their own), and so on until it fits (``net``
-    given). What has nowhere to
-    go (no untrapped front left) is returned as ``excess`` (kept in the ledger and
-    reported: the volume check then shows it). Returns (state, paid by injection, excess,
-    pores invaded by pushed-out fluid).
+    given). What has nowhere to go (no untrapped front left) is returned as ``excess``
+    (kept in the ledger and reported: the volume check then shows it). Returns (state,
+    paid by injection, excess, pores invaded by pushed-out fluid).
     """
     state = np.asarray(st.pore_state)
     invaded = state == tr.INVADED
