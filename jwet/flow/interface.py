@@ -488,7 +488,8 @@ def _evaluate(net, laws, fluid, st, dt, options, roles) -> _Eval:
     and once released its meniscus throats join its invaded neighbours through the meniscus
     node, which can reverse the flux (seen in the small 46° coupled run: drive +3e-10 m³/s
     pinned, −2.8e-11 m³/s released, alternating). So the last allowed pass pins what the
-    pass before would pin and releases nothing ("the pin wins"): a front pore at v = 0
+    pass before would pin and releases nothing ("the pin wins"; not after a solve with the
+    inlet cut off, whose release of every pin stands): a front pore at v = 0
     never ends a step below it (it once ended at −1.5 % of its volume, fluid the
     coupling's remap then clipped), at the price of a meniscus held at v = 0 for that step
     although its closed-meniscus drive is positive; the next step tries to release it again.
@@ -516,8 +517,11 @@ def _evaluate(net, laws, fluid, st, dt, options, roles) -> _Eval:
         return jnp.any(cand != pinned) & (it < options.max_pin_iter)
 
     def body(c):
-        it, (pinned, cand, *_) = c
-        last_pass = it >= options.max_pin_iter - 1          # the pin wins (docstring)
+        it, (pinned, cand, *_, code) = c
+        # the pin wins on the last pass (docstring), unless the inlet was cut off: then the
+        # release of every pin stands, as on the other passes
+        cut_off = (code & ps.ERR_INLET_DISCONNECTED) != 0
+        last_pass = (it >= options.max_pin_iter - 1) & ~cut_off
         return it + 1, once(jnp.where(last_pass, pinned | cand, cand))
 
     it, (pinned, _, pres, q, v_new, serr) = jax.lax.while_loop(cond, body, (jnp.int32(1), once(st.pinned)))

@@ -155,6 +155,14 @@ def test_padded_batch_of_two_packings_equals_runs_apart(tiny_packings):
         np.testing.assert_array_equal(parked, batch[k].final.initial_positions[pk.n_grains:])
 
 
+def _held(st, pore_volume) -> float:
+    """Invading fluid held: Σ v over the pores plus the volumes of the invaded pores [m³]."""
+    from jwet.flow import trapping as tr
+
+    invaded = np.asarray(st.pore_state) == tr.INVADED
+    return float(np.sum(st.front_volume) + np.sum(np.where(invaded, np.asarray(pore_volume), 0.0)))
+
+
 def test_fluid_pushed_out_by_grains_invades_the_fronts(tiny_packings):
     """Capillary compaction drags grains into the invading fluid: the invaded pores shrink
     and push out more fluid than the fronts have room for. That fluid must fill the fronts,
@@ -171,8 +179,7 @@ def test_fluid_pushed_out_by_grains_invades_the_fronts(tiny_packings):
     inlet = np.asarray(net.invasion.pore_inlet) & np.asarray(net.invasion.pore_mask)
     st = fi.invade(net, st, inlet)
     st = dataclasses.replace(st, front_volume=np.where(np.asarray(st.pore_state) == tr.FRONT, 0.5 * vol, 0.0))
-    held = lambda s, v: float(np.sum(s.front_volume) + np.sum(np.where(np.asarray(s.pore_state) == tr.INVADED, v, 0.0)))  # noqa: E731
-    st = dataclasses.replace(st, injected_volume=held(st, vol), invaded_volume=float(vol[inlet].sum()))
+    st = dataclasses.replace(st, injected_volume=_held(st, vol), invaded_volume=float(vol[inlet].sum()))
     front = np.asarray(st.pore_state) == tr.FRONT
     room = float(np.sum(np.where(front, 0.5 * vol, 0.0)))
     new_vol = vol.copy()
@@ -182,7 +189,7 @@ def test_fluid_pushed_out_by_grains_invades_the_fronts(tiny_packings):
     st2, paid, excess, pushed = sim._pay_volume_change(st, vol, new_vol, 1e-9, net)
     assert paid == 0.0 and excess == 0.0
     assert pushed >= front.sum()                                   # every old front filled and invaded
-    np.testing.assert_allclose(held(st2, new_vol), float(st.injected_volume), rtol=1e-12)
+    np.testing.assert_allclose(_held(st2, new_vol), float(st.injected_volume), rtol=1e-12)
     np.testing.assert_allclose(float(st2.volume_error()), 0.0, atol=1e-12)
     state = np.asarray(st2.pore_state)
     nb = np.asarray(net.invasion.neighbors)
@@ -219,15 +226,12 @@ def test_retriangulation_keeps_the_fluid_of_trapped_pores(loose):
     volume-conserving remap at a re-triangulation must carry it too (it once dropped it: a
     1.1 % volume loss in the 46° loose run). Checked at the same positions, where the new
     network is the old one: the held volume is unchanged to 1e-12 relative."""
-    from jwet.flow import trapping as tr
 
     pk, fluid = loose
     c = sim.init_coupled(pk, fluid)
     held = _inlet_fan_invaded(c, trap_one_front=True)
     _, _, net2, st2 = sim._rebuild_network(c, np.asarray(c.grain_state.position))
-    held2 = float(np.sum(st2.front_volume) + np.sum(np.where(np.asarray(st2.pore_state) == tr.INVADED,
-                                                             np.asarray(net2.pore_volume), 0.0)))
-    np.testing.assert_allclose(held2, held, rtol=1e-12)
+    np.testing.assert_allclose(_held(st2, net2.pore_volume), held, rtol=1e-12)
 
 
 def test_network_follows_grains_that_travel_far_in_one_relaxation(loose):
@@ -277,6 +281,5 @@ def test_fluid_squeezed_out_of_a_trapped_pore_goes_to_the_fronts(loose):
     assert paid == 0.0 and excess == 0.0 and pushed == 0
     v2 = np.asarray(st2.front_volume)
     np.testing.assert_allclose(v2[trapped], new_vol[trapped], rtol=1e-12)
-    held2 = float(v2.sum() + np.sum(np.where(np.asarray(st2.pore_state) == tr.INVADED, new_vol, 0.0)))
-    np.testing.assert_allclose(held2, held, rtol=1e-12)
+    np.testing.assert_allclose(_held(st2, new_vol), held, rtol=1e-12)
     np.testing.assert_allclose(float(st2.volume_error()), 0.0, atol=1e-12)
