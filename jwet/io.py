@@ -132,6 +132,10 @@ def _options_from_json(text: str):
     d = json.loads(text)
     flow = d.pop("flow")
     solver = flow.pop("solver")
+    # checkpoints written before these options existed ran the scatter-Jacobi CG: keep it,
+    # so that their restarts stay bit-identical
+    flow.setdefault("coarse_grid", 0)
+    solver.setdefault("max_degree", 0)
     return CouplingOptions(**d, flow=FlowOptions(**flow, solver=SolverOptions(**solver)))
 
 

@@ -192,6 +192,9 @@ class FlowOptions:
       max_root_iter: evaluations (pressure solves) allowed in one breakpoint search.
       max_pin_iter: active-set passes of the pinning rule per evaluation.
       solver: the CG options of :mod:`jwet.flow.pressure`.
+      coarse_grid: n, the cells per side of the two-level preconditioner's aggregates (an
+        n × n grid over the network, each meniscus node in its pore's cell); 0: Jacobi
+        only; −1 (default): :func:`coarse_grid_for` the network's pore capacity.
       scheme: "implicit" (backward-Euler capacitors, the default) or "explicit" (the
         capacitor jump frozen at v^n: for the stability comparison only).
     """
@@ -203,8 +206,11 @@ class FlowOptions:
     max_step_fraction: float = 1.0
     max_root_iter: int = 60
     max_pin_iter: int = 4
-    solver: ps.SolverOptions = field(default_factory=lambda: ps.SolverOptions(rtol=1e-13))
+    # max_degree 5: a pore has 3 neighbour throats, at most one port throat and its
+    # capacitor link; a meniscus node at most 4 meniscus throats and the link
+    solver: ps.SolverOptions = field(default_factory=lambda: ps.SolverOptions(rtol=1e-13, max_degree=5))
     scheme: str = "implicit"
+    coarse_grid: int = -1
 
     def __post_init__(self):
         if self.events not in ("all", "burst"):
@@ -215,6 +221,8 @@ class FlowOptions:
             raise ValueError("need 0 < min_capacitor_fraction <= max_capacitor_fraction < 1")
         if not 0 < self.max_step_fraction <= 1:
             raise ValueError("max_step_fraction must lie in (0, 1]")
+        if self.coarse_grid < -1:
+            raise ValueError("coarse_grid must be >= 0, or -1 (automatic)")
 
 
 @jax.tree_util.register_dataclass
@@ -416,6 +424,30 @@ class _Eval:
         return (self.v_new, self.p, self.q_front, self.pinned, self.err, self.solves)
 
 
+def coarse_grid_for(n_pores: int) -> int:
+    """The automatic coarse grid: about 50 pores per cell, n = √(P/50) clipped to [4, 24],
+    and none (Jacobi) below 400 pores, where the coarse solve costs more than it saves.
+
+    Measured (benchmarks/flow_coarse_grid.py): a 13 238-pore network (the paper scene)
+    advances 1.8 times faster at n = 16 than with Jacobi, a 1 026-pore one 1.15 times at
+    n = 8."""
+    if n_pores < 400:
+        return 0
+    return int(min(24, max(4, round((n_pores / 50) ** 0.5))))
+
+
+def _circuit_aggregates(net, n_side: int):
+    """(2P + 2,) coarse-cell ids of the circuit's nodes: pores by their centres on an
+    n_side² grid over the real pores, each meniscus node m_f with its pore f (the stiff
+    capacitor link C/Δt joins them), the inlet in the cell at the centre."""
+    inv = net.invasion
+    xy = jnp.where(inv.pore_mask[:, None], net.pore_coords, 0.0)
+    extent = 1.000001 * jnp.max(jnp.abs(xy)) + 1e-300
+    pore_agg = ps.grid_aggregates(xy, n_side, extent)
+    centre = ps.grid_aggregates(jnp.zeros((1, 2), xy.dtype), n_side, extent)
+    return jnp.concatenate([pore_agg, pore_agg, centre, centre])
+
+
 def _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles):
     """Pressures and front fluxes for a step Δt with the given pinned set."""
     inv = net.invasion
@@ -461,9 +493,14 @@ def _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles):
         # short steps make the capacitor conductances C/Δt stiff: CG then needs a little more
         # than n iterations (measured 866 for n = 828 at Δt = 5e-8 s in a compacting pack)
         solver = dataclasses.replace(solver, max_iter=4 * (2 * p + 2))
+    aggregates = None
+    n_side = coarse_grid_for(p) if options.coarse_grid < 0 else options.coarse_grid
+    if n_side > 0:
+        aggregates = _circuit_aggregates(net, n_side)
+        solver = dataclasses.replace(solver, n_coarse=n_side ** 2)
     sol = ps.solve_pressure(conns_all, g_all, ps.CircuitSpec(2 * p), throat_mask=m_all, node_mask=node_mask,
                             sources=sources, inlet_rate=fluid.injection_rate, jumps=j_all,
-                            initial_guess=st.pressure, options=solver)
+                            initial_guess=st.pressure, aggregates=aggregates, options=solver)
     q_t = sol.throat_flux[: conns.shape[0]]
     q_front = jax.ops.segment_sum(jnp.where(men_on, q_t, 0.0), front, num_segments=p)
     q_front = jnp.where(active_front, q_front, 0.0)
@@ -527,7 +564,7 @@ def _evaluate(net, laws, fluid, st, dt, options, roles) -> _Eval:
     it, (pinned, _, pres, q, v_new, serr) = jax.lax.while_loop(cond, body, (jnp.int32(1), once(st.pinned)))
     v_new = jnp.where(is_front, v_new, st.front_volume)
     err = (jnp.where((serr & ps.ERR_INLET_DISCONNECTED) != 0, ERR_SINGULAR, 0)
-           | jnp.where((serr & (ps.ERR_NOT_CONVERGED | ps.ERR_NONFINITE)) != 0, ERR_SOLVE, 0))
+           | jnp.where((serr & (ps.ERR_NOT_CONVERGED | ps.ERR_NONFINITE | ps.ERR_DEGREE)) != 0, ERR_SOLVE, 0))
     return _Eval(v_new, pres, q, pinned, err.astype(jnp.int32), it)
 
 

@@ -27,6 +27,7 @@ from jwet.coupling.rigid_network import rigid_flow_network
 from jwet.flow import capillary as cap
 from jwet.flow import driver
 from jwet.flow import interface as fi
+from jwet.flow import pressure as ps
 from jwet.flow import trapping as tr
 
 GAMMA_D = 13e-3 / 300e-6          # pressure scale γ/d [Pa]
@@ -455,3 +456,41 @@ def test_a_pinned_pore_never_ends_a_step_below_empty():
     front = np.asarray(st2.pore_state) == tr.FRONT
     assert np.all(np.asarray(st2.front_volume)[front] >= 0.0)
     assert abs(float(st2.volume_error())) < 1e-8
+
+
+# --------------------------------------------------------------------------------------
+# solver choices
+
+
+def test_coarse_grid_rule():
+    # about 50 pores per coarse cell, clipped to [4, 24]; none below 400 pores
+    assert fi.coarse_grid_for(413) == 4 and fi.coarse_grid_for(399) == 0
+    assert fi.coarse_grid_for(1026) == 5 and fi.coarse_grid_for(13238) == 16
+    assert fi.coarse_grid_for(10**7) == 24
+    with pytest.raises(ValueError):
+        fi.FlowOptions(coarse_grid=-2)
+
+
+def test_solver_choices_give_the_same_run(nets, ca05):
+    """The linear-solver options change how the pressures are found, not the physics.
+
+    The default (gathered operator, max_degree 5; no coarse grid at 413 pores), the plain
+    scatter-Jacobi CG and the two-level preconditioner on a 4 × 4 grid give the same
+    events in the same order, at times equal to 1e-9 relative (each solve stops at
+    rtol 1e-13; a breakpoint is located to the event tolerance 1e-7 of a pore volume, so
+    round-off can move an event time by far less than that), and each conserves volume to
+    1e-9 as in test_volume_conserved. It also runs the flow circuit through the
+    max_degree check: ERR_DEGREE would fail the run (ERR_SOLVE)."""
+    net, _, pk = nets[0.68]
+    fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    runs = {"default": ca05[140.0],
+            "scatter": driver.run_interface(net, fluid, fi.FlowOptions(solver=ps.SolverOptions(rtol=1e-13),
+                                                                       coarse_grid=0)),
+            "two-level 4x4": driver.run_interface(net, fluid, fi.FlowOptions(coarse_grid=4))}
+    ref = runs["scatter"]
+    for name, res in runs.items():
+        assert res.status == fi.BREAKTHROUGH, (name, res.message)
+        assert abs(res.volume_error()) < 1e-9, name
+        np.testing.assert_array_equal(res.event_pore, ref.event_pore, err_msg=name)
+        np.testing.assert_array_equal(res.event_kind, ref.event_kind, err_msg=name)
+        np.testing.assert_allclose(res.event_time, ref.event_time, rtol=1e-9, err_msg=name)

@@ -99,6 +99,44 @@ def test_two_level_preconditioner_random():
     assert np.abs(g_two - g_jac).max() <= 1e-9 * np.abs(g_jac).max()
 
 
+def _max_row_degree(conns, g, mask, sol, hub):
+    """The most active throats at one solved node other than the hub (the inlet)."""
+    active = np.asarray(sol.active_throats)
+    ends = np.asarray(conns)[active].ravel()
+    free = np.asarray(sol.solved)
+    counts = np.bincount(ends, minlength=len(free))
+    return int(counts[free & (np.arange(len(free)) != hub)].max())
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_gathered_laplacian_matches_the_scatter(seed):
+    # The gathered operator (max_degree = K) is the same L: with K the largest degree of a
+    # solved non-inlet node, pressures equal the scatter solve's to 1e-12 of max|p| (both
+    # stop at rtol 1e-12; only the summation order differs) and the gradient w.r.t. the
+    # conductances to 1e-9 (it comes from the same custom_linear_solve). One slot too few
+    # is reported (ERR_DEGREE), never silently wrong.
+    conns, g, mask = random_network(seed)
+    rng = np.random.default_rng(7 + seed)
+    jumps = jnp.asarray(np.where(rng.random(len(g)) < 0.3, rng.normal(0, 40.0, len(g)), 0.0))
+    ref = solve_random(conns, g, mask, jumps=jumps)
+    k = _max_row_degree(conns, g, mask, ref, P_RANDOM)
+    fast = solve_random(conns, g, mask, jumps=jumps, options=pr.SolverOptions(max_degree=k))
+    assert int(fast.error) == int(ref.error)
+    scale = np.abs(np.asarray(ref.pressure)).max()
+    assert np.abs(np.asarray(fast.pressure) - np.asarray(ref.pressure)).max() <= 1e-12 * scale
+    assert float(fast.residual) <= 1e-10 * Q
+    short = solve_random(conns, g, mask, jumps=jumps, options=pr.SolverOptions(max_degree=k - 1))
+    assert int(short.error) & pr.ERR_DEGREE
+
+    def pin(gg, options):
+        return solve_random(conns, gg, mask, jumps=jumps, options=options).pressure[P_RANDOM]
+
+    g_fast = np.asarray(jax.grad(lambda gg: pin(gg, pr.SolverOptions(max_degree=k)))(jnp.asarray(g)))
+    g_ref = np.asarray(jax.grad(lambda gg: pin(gg, pr.SolverOptions()))(jnp.asarray(g)))
+    assert np.all(np.isfinite(g_fast))
+    assert np.abs(g_fast - g_ref).max() <= 1e-9 * np.abs(g_ref).max()
+
+
 @pytest.fixture(scope="module", params=[0.68, 0.84])
 def tiny_net(request, tiny_packings):
     from jwet.network import VISCOSITY_OIL
