@@ -362,7 +362,11 @@ def _pay_volume_change(st: fi.FlowState, old_vol, new_vol, rate, net=None):
         if avail > 0:
             v = np.where(front, v - np.maximum(v, 0.0) * (take / avail), v)
         from_injection = d_inv - take
-    invaded_volume = float(np.sum(np.where(invaded, new_vol, 0.0)))
+    # the ledger's invaded volume changes by the invaded pores' change; it is not reset to
+    # Σ_invaded V: a pore is filled within the event tolerance (v ≥ (1 − 1e-7) V), and
+    # resetting the ledger once gained that shortfall (jumps of 2–3e-10 Q t in the small
+    # 46° run). The re-triangulation carries the same offset.
+    invaded_volume = float(st.invaded_volume) + d_inv
     st = fi.FlowState(**{**st.__dict__, "front_volume": jnp.asarray(v),
                          "invaded_volume": jnp.asarray(invaded_volume),
                          "time": st.time + from_injection / float(rate),

@@ -283,3 +283,26 @@ def test_fluid_squeezed_out_of_a_trapped_pore_goes_to_the_fronts(loose):
     np.testing.assert_allclose(v2[trapped], new_vol[trapped], rtol=1e-12)
     np.testing.assert_allclose(_held(st2, new_vol), held, rtol=1e-12)
     np.testing.assert_allclose(float(st2.volume_error()), 0.0, atol=1e-12)
+
+
+def test_paying_a_volume_change_keeps_the_ledger_of_filled_pores(loose):
+    """A pore counts as filled once v ≥ (1 − 1e-7) V (the event tolerance), so the flow's
+    ledger of invaded fluid can sit a little below Σ_invaded V. Paying a volume change must
+    move the ledger by the invaded pores' change, not reset it to Σ_invaded V: the reset
+    once gained that shortfall at every relaxation with moving grains (jumps of 2–3e-10 of
+    Q t in the small 46° run). Checked with a shortfall of 1e-7 of the invaded volume and
+    the invaded pores grown by 1 %: the volume error stays at round-off (1e-13; the sums
+    hold ~100 pore volumes) where the reset gives ~1e-7."""
+    pk, fluid = loose
+    c = sim.init_coupled(pk, fluid)
+    held = _inlet_fan_invaded(c)
+    shortfall = 1e-7 * float(c.flow.invaded_volume)
+    c.flow = dataclasses.replace(c.flow, invaded_volume=float(c.flow.invaded_volume) - shortfall,
+                                 injected_volume=held - shortfall)
+    from jwet.flow import trapping as tr
+
+    vol = np.asarray(c.net.pore_volume)
+    new_vol = np.where(np.asarray(c.flow.pore_state) == tr.INVADED, 1.01 * vol, vol)
+    st2, paid, excess, pushed = sim._pay_volume_change(c.flow, vol, new_vol, 1e-9, c.net)
+    assert excess == 0.0 and pushed == 0
+    assert abs(float(st2.volume_error())) < 1e-13
