@@ -622,9 +622,14 @@ def _find_step(net, laws, fluid, st, options, roles):
 
     ev0, f0, r0 = run(guess)
     short0 = f0 < -tol
-    init = dict(lo=jnp.where(short0, guess, 0.0), flo=jnp.where(short0, f0, -1.0), hi=guess, fhi=f0,
+    # f at Δt = 0 needs no solve (v = v0): the lower end of the bracket when the first guess
+    # is too long. (A stand-in f = −1 there made the regula falsi creep down from the guess
+    # by the fraction f(guess) per solve: 12 solves for one breakpoint in the small 46° run.)
+    f_zero = jnp.max(_residual(v0, v0, target, moving, vol, tol))
+    f_zero = jnp.minimum(jnp.where(jnp.isfinite(f_zero), f_zero, -1.0), -2.0 * tol)
+    init = dict(lo=jnp.where(short0, guess, 0.0), flo=jnp.where(short0, f0, f_zero), hi=guess, fhi=f0,
                 ev=ev0.tree(), ev_lo=ev0.tree(), r=r0, r_lo=r0, x=guess, side=jnp.int32(0), it=jnp.int32(1),
-                bracket=f0 > 0, done=(f0 <= 0) & ~short0, solves=ev0.solves)
+                bracket=f0 > 0, done=(f0 <= 0) & ~short0, solves=ev0.solves, x_prev=jnp.zeros_like(guess), v_prev=v0)
 
     def cond(c):
         return ~c["done"] & (c["it"] < options.max_root_iter)
@@ -632,8 +637,16 @@ def _find_step(net, laws, fluid, st, options, roles):
     def body(c):
         lo, flo, hi, fhi = c["lo"], c["flo"], c["hi"], c["fhi"]
         ev_last = _Eval(*c["ev"])
-        # not bracketed yet: extrapolate from the fluxes at the last (too short) step
-        est = _estimate(ev_last.v_new, ev_last.q_front, target, is_front & ~ev_last.pinned, vol, tol)
+        # not bracketed yet: extrapolate each pore's v along the secant through the last two
+        # (too short) steps. From Δt = 0 the secant slope is the step's flux (backward Euler:
+        # v = v0 + Δt q); after that it also carries the growth of q with Δt (longer steps
+        # leave less to the charging capacitors), which the flux alone misses: extrapolating
+        # with q crept up on the root in steps of a few % (7 of the 10 solves of a breakpoint
+        # at the paper scene).
+        dx = c["x"] - c["x_prev"]
+        slope = (ev_last.v_new - c["v_prev"]) / jnp.where(dx > 0, dx, 1.0)
+        slope = jnp.where(dx > 0, slope, ev_last.q_front)
+        est = _estimate(ev_last.v_new, slope, target, is_front & ~ev_last.pinned, vol, tol)
         x_expand = c["x"] + jnp.where(jnp.isfinite(est), jnp.clip(est, 1e-3 * c["x"], 1e3 * c["x"]), c["x"])
         # bracketed: Illinois (regula falsi; bisection if the secant leaves the bracket)
         x_ill = (lo * fhi - hi * flo) / jnp.where(fhi != flo, fhi - flo, 1.0)
@@ -649,6 +662,7 @@ def _find_step(net, laws, fluid, st, options, roles):
         return dict(lo=lo2, flo=flo2, hi=hi2, fhi=fhi2, ev=ev.tree(),
                     ev_lo=jax.tree.map(lambda n, o: jnp.where(short, n, o), ev.tree(), c["ev_lo"]),
                     r=r, r_lo=jnp.where(short, r, c["r_lo"]), x=x, side=side, it=c["it"] + 1,
+                    x_prev=c["x"], v_prev=ev_last.v_new,
                     bracket=c["bracket"] | long_, done=~short & ~long_, solves=c["solves"] + ev.solves)
 
     out = jax.lax.while_loop(cond, body, init)
