@@ -494,3 +494,18 @@ def test_solver_choices_give_the_same_run(nets, ca05):
         np.testing.assert_array_equal(res.event_pore, ref.event_pore, err_msg=name)
         np.testing.assert_array_equal(res.event_kind, ref.event_kind, err_msg=name)
         np.testing.assert_allclose(res.event_time, ref.event_time, rtol=1e-9, err_msg=name)
+
+
+def test_breakpoint_search_needs_few_solves(ca05):
+    """Each breakpoint is found in a few pressure solves (pinning passes included).
+
+    Measured on these runs (tiny 0.68, Ca* 0.5), mean solves per step: 140°: 8.4,
+    90°: 9.4, 46°: 10.4; before the secant extrapolation and the true-f(0) bracket: 9.0,
+    9.7, 12.5. The bounds, 1.15× the measured, catch a search that creeps again (the old
+    stand-in f(0) = −1 crept down from a long first guess: 12 solves for one breakpoint
+    in the small 46° run). Deterministic on CPU; other devices may round differently."""
+    bound = {140.0: 9.7, 90.0: 10.8, 46.0: 11.9}
+    means = {theta: float(np.mean(res.solves)) for theta, res in ca05.items()}
+    print("mean solves per step", means)
+    for theta, mean in means.items():
+        assert mean <= bound[theta], (theta, mean)
