@@ -425,12 +425,12 @@ class _Eval:
 
 
 def coarse_grid_for(n_pores: int) -> int:
-    """The automatic coarse grid: about 50 pores per cell, n = √(P/50) clipped to [4, 24],
-    and none (Jacobi) below 400 pores, where the coarse solve costs more than it saves.
+    """The automatic coarse grid for a network of pore capacity P (2N + M, padded): about
+    50 pores per cell, n = √(P/50) clipped to [4, 24]; none (Jacobi) below P = 400.
 
-    Measured (benchmarks/flow_coarse_grid.py): a 13 238-pore network (the paper scene)
-    advances 1.8 times faster at n = 16 than with Jacobi, a 1 026-pore one 1.15 times at
-    n = 8."""
+    Scenes: tiny 4, small 5, medium 6–7, paper 15–16. Measured (docs/flow_solve.md,
+    benchmarks/flow_coarse_grid.py): the paper scene's circuit advances 1.8 times faster at
+    n = 16 than with Jacobi; the small scene's 1.12–1.16 times at n = 6–8 on a quiet CPU."""
     if n_pores < 400:
         return 0
     return int(min(24, max(4, round((n_pores / 50) ** 0.5))))

@@ -474,9 +474,9 @@ def test_coarse_grid_rule():
 def test_solver_choices_give_the_same_run(nets, ca05):
     """The linear-solver options change how the pressures are found, not the physics.
 
-    The default (gathered operator, max_degree 5; no coarse grid at 413 pores), the plain
-    scatter-Jacobi CG and the two-level preconditioner on a 4 × 4 grid give the same
-    events in the same order, at times equal to 1e-9 relative (each solve stops at
+    The default (gathered operator, max_degree 5, two-level preconditioner on the automatic
+    4 × 4 grid at 413 pores), the plain scatter-Jacobi CG and the gathered Jacobi CG give
+    the same events in the same order, at times equal to 1e-9 relative (each solve stops at
     rtol 1e-13; a breakpoint is located to the event tolerance 1e-7 of a pore volume, so
     round-off can move an event time by far less than that), and each conserves volume to
     1e-9 as in test_volume_conserved. It also runs the flow circuit through the
@@ -486,7 +486,8 @@ def test_solver_choices_give_the_same_run(nets, ca05):
     runs = {"default": ca05[140.0],
             "scatter": driver.run_interface(net, fluid, fi.FlowOptions(solver=ps.SolverOptions(rtol=1e-13),
                                                                        coarse_grid=0)),
-            "two-level 4x4": driver.run_interface(net, fluid, fi.FlowOptions(coarse_grid=4))}
+            "gathered Jacobi": driver.run_interface(net, fluid, fi.FlowOptions(coarse_grid=0))}
+    assert fi.coarse_grid_for(net.n_pores) == 4
     ref = runs["scatter"]
     for name, res in runs.items():
         assert res.status == fi.BREAKTHROUGH, (name, res.message)
