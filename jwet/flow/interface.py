@@ -429,8 +429,9 @@ def coarse_grid_for(n_pores: int) -> int:
     50 pores per cell, n = √(P/50) clipped to [4, 24]; none (Jacobi) below P = 400.
 
     Scenes: tiny 4, small 5, medium 6–7, paper 15–16. Measured (docs/flow_solve.md,
-    benchmarks/flow_coarse_grid.py): the paper scene's circuit advances 1.8 times faster at
-    n = 16 than with Jacobi; the small scene's 1.12–1.16 times at n = 6–8 on a quiet CPU."""
+    benchmarks/flow_coarse_grid.py): the paper scene's circuit advances 1.83 times faster
+    at n = 16 than with the scatter-Jacobi CG; on the small scene the choice is within the
+    noise of the measurement (0.82–1.19)."""
     if n_pores < 400:
         return 0
     return int(min(24, max(4, round((n_pores / 50) ** 0.5))))
