@@ -22,8 +22,9 @@ The measured quantities come in a :class:`RegimeEvidence` (built by the simulati
 :func:`classify` applies the rules below, in this order, with the thresholds of
 :class:`RegimeThresholds`:
 
-1. **III** if max grain displacement < ``still_displacement`` (0.1 d): grains do not move,
-   whatever the sign of the pressure.
+1. **III** if the collective grain displacement (the 99th percentile over the grains, or the
+   maximum where the percentile is not given) < ``still_displacement`` (0.1 d): grains do
+   not move, whatever the sign of the pressure.
 2. If the mean injection pressure is negative (P̄* < ``suction_pressure_star`` = 0, i.e. the
    pressure is negative for most of the run):
    **IV** if the pack compacts (Δφ > ``compaction_dphi`` = 0.005); otherwise **III**
@@ -38,10 +39,14 @@ A deciding measure within ``BORDERLINE`` (30 %) of its threshold adds a "borderl
 Thresholds, and why:
   - 0.1 d for "no motion": elastic compression of a dense Hertzian pack under capillary loads
     (γ/d ≈ 43 Pa against G = 50 MPa) moves grains by ≪ 0.01 d, while a rearrangement moves
-    them by a sizeable fraction of d. The maximum is used (the paper: "particles do not
-    move"). Caveat: a single rattler sliding past 0.1 d makes the run a moving one; under
-    suction rule 2 then still returns III when the pack does not compact, under positive
-    pressure it gives II (the median displacement in the reasons shows such cases).
+    them by a sizeable fraction of d. The 99th percentile is used, not the maximum: a
+    rattler (a grain outside the force network, free in its cage) is pushed across its cage
+    by the fluid at any pressure, and one such grain must not make a dense pack a moving one.
+    The paper-scene run at θ = 120°, φ0 = 0.84 has one grain at 0.20 d, the next at
+    0.08 d and a 99th percentile of 0.012 d; the small-scene runs labelled I, II and IV have
+    99th percentiles of 0.96–3.3 d (hundreds of grains past 0.1 d). With 1 % of the grains
+    allowed to move, a run "moves" when at least ~2 (tiny scene) to ~65 (paper scene) grains
+    have moved by 0.1 d.
   - Δφ > 0.005: a tenth of the compaction of the paper's regime IV (φ0 ≈ 0.68–0.77 to
     ≈ 0.83), and far above what elastic compression alone gives (strain ~ P/G ~ 1e-6).
   - 5 port areas: a cavity of radius √5 R_in ≈ 1.1 mm ≈ 3.7 d. Fingers (II) and capillary
@@ -80,6 +85,8 @@ class RegimeEvidence:
       max_grain_displacement: largest grain displacement since the start / mean diameter d
         (over the grains of the invaded region, or all grains).
       median_grain_displacement: median displacement / d, same grains.
+      moving_grain_displacement: 99th percentile of the displacement / d, same grains: the
+        displacement that 1 % of the grains exceed (NaN: not measured; the maximum decides).
       min_injection_pressure_star, final_injection_pressure_star, mean_injection_pressure_star:
         P_inj / (γ/d): minimum, at the end (breakthrough), and time average over the run.
       cavity_area_ratio: area of the grain-free void connected to the port / (π R_in²)
@@ -101,6 +108,13 @@ class RegimeEvidence:
     finger_width: float = math.nan
     fractal_dimension: float = math.nan
     contact_angle_deg: float = math.nan
+    moving_grain_displacement: float = math.nan
+
+    @property
+    def collective_displacement(self) -> float:
+        """The displacement rule 1 compares: the 99th percentile if measured, else the maximum."""
+        m = self.moving_grain_displacement
+        return self.max_grain_displacement if math.isnan(m) else m
 
     def __post_init__(self):
         for f in fields(self):
@@ -116,6 +130,11 @@ class RegimeEvidence:
             raise ValueError("grain displacements must be non-negative")
         if self.median_grain_displacement > self.max_grain_displacement:
             raise ValueError("median grain displacement exceeds the maximum")
+        m = self.moving_grain_displacement
+        if not math.isnan(m) and not (self.median_grain_displacement <= m <= self.max_grain_displacement):
+            raise ValueError("the 99th-percentile grain displacement must lie between the median and "
+                             f"the maximum, got {m} (median {self.median_grain_displacement}, "
+                             f"max {self.max_grain_displacement})")
         if self.cavity_area_ratio < 0:
             raise ValueError("cavity_area_ratio must be non-negative")
 
@@ -125,7 +144,8 @@ class RegimeThresholds:
     """Decision thresholds of :func:`classify` (module docstring for the reasons).
 
     Attributes:
-      still_displacement: max displacement / d below which grains "do not move" (III).
+      still_displacement: 99th-percentile (else max) displacement / d below which grains
+        "do not move" (III).
       suction_pressure_star: mean P* below which the run is under suction (IV or III).
       compaction_dphi: Δφ above which the pack compacts (IV).
       cavity_area_ratio: cavity / port area above which the cavity has expanded (I).
@@ -159,15 +179,19 @@ def classify(evidence: RegimeEvidence, thresholds: RegimeThresholds = RegimeThre
     """
     e, t = evidence, thresholds
     reasons = []
-    disp = (f"max grain displacement {e.max_grain_displacement:.3g} d "
-            f"(median {e.median_grain_displacement:.3g} d)")
+    if math.isnan(e.moving_grain_displacement):
+        disp = (f"max grain displacement {e.max_grain_displacement:.3g} d "
+                f"(median {e.median_grain_displacement:.3g} d)")
+    else:
+        disp = (f"grain displacement 99th percentile {e.moving_grain_displacement:.3g} d "
+                f"(max {e.max_grain_displacement:.3g} d, median {e.median_grain_displacement:.3g} d)")
     pressure = (f"mean P*_inj = {e.mean_injection_pressure_star:.3g} "
                 f"(min {e.min_injection_pressure_star:.3g}, final "
                 f"{e.final_injection_pressure_star:.3g})")
     dphi = f"Δφ = {e.packing_density_change:+.4f}"
     cavity = f"cavity = {e.cavity_area_ratio:.3g} port areas"
 
-    still = e.max_grain_displacement < t.still_displacement
+    still = e.collective_displacement < t.still_displacement
     under_suction = e.mean_injection_pressure_star < t.suction_pressure_star
     if still:
         label = "III"
@@ -205,7 +229,7 @@ def classify(evidence: RegimeEvidence, thresholds: RegimeThresholds = RegimeThre
                 reasons.append(f"finger width {e.finger_width:.3g} d > "
                                f"{t.narrow_finger_width:g} d: wide fingers (borderline II/I)")
     borderline = (  # (measure, value, threshold, labels it separates, labels it decides)
-        ("max grain displacement", e.max_grain_displacement, t.still_displacement,
+        ("grain displacement", e.collective_displacement, t.still_displacement,
          "III vs moving grains", ("I", "II", "III", "IV")),
         ("cavity area ratio", e.cavity_area_ratio, t.cavity_area_ratio, "I/II", ("I", "II")),
         ("Δφ", e.packing_density_change, t.compaction_dphi, "III/IV",

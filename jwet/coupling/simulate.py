@@ -661,7 +661,8 @@ def regime_thresholds(result: SimulationResult, scene):
 def regime_evidence(result: SimulationResult, packing, gamma=13e-3):
     """The measured quantities of :class:`jwet.analysis.regimes.RegimeEvidence` of a run.
 
-    Displacements over all grains in units of d; P* = P_inj/(γ/d) over the coupling steps
+    Displacements over all grains in units of d (maximum, median and 99th percentile);
+    P* = P_inj/(γ/d) over the coupling steps
     (mean weighted by duration); cavity area (port + invaded port-fan pores) over the
     port area at the end (see :func:`measures`); Δφ the change
     of φ outside the cavity (φ inside the interface minus φ0 when the mean P* < 0, as the
@@ -695,6 +696,7 @@ def regime_evidence(result: SimulationResult, packing, gamma=13e-3):
                          scene.inner_radius) / d
     return RegimeEvidence(
         max_grain_displacement=float(disp.max()), median_grain_displacement=float(np.median(disp)),
+        moving_grain_displacement=float(np.quantile(disp, 0.99)),
         min_injection_pressure_star=float(p_star.min()), final_injection_pressure_star=float(p_star[-1]),
         mean_injection_pressure_star=mean_p,
         cavity_area_ratio=float(result.cavity_area[-1] / (np.pi * scene.inner_radius ** 2)),

@@ -53,6 +53,30 @@ def test_no_motion_wins_over_pressure_sign():
     assert label == "III" and "do not move" in reasons[0]
 
 
+def test_one_rattler_does_not_make_a_dense_pack_move():
+    """Rule 1 compares the 99th-percentile displacement, not the maximum.
+
+    The numbers are the paper-scene run's (θ = 120°, φ0 = 0.84, step 1075): one grain at
+    0.20 d (a rattler pushed across its cage), 99th percentile 0.012 d, median 2.3e-4 d. On
+    the maximum this dense pack would be a moving one (II); on the percentile it is III. When
+    the percentile itself passes 0.1 d (many grains moved), the run moves.
+    """
+    dense = dataclasses.replace(CASES["III"], max_grain_displacement=0.1995,
+                                median_grain_displacement=2.35e-4, moving_grain_displacement=0.012,
+                                mean_injection_pressure_star=12.0)
+    label, reasons = classify(dense)
+    assert label == "III" and "99th percentile 0.012 d" in reasons[0] and "max 0.2 d" in reasons[0]
+    on_the_max = dataclasses.replace(dense, moving_grain_displacement=math.nan)
+    assert classify(on_the_max)[0] == "II"
+    moving = dataclasses.replace(dense, moving_grain_displacement=0.12)
+    label, reasons = classify(moving)
+    assert label == "II" and any("borderline III vs moving" in r for r in reasons)
+    with pytest.raises(ValueError, match="99th-percentile"):
+        dataclasses.replace(dense, moving_grain_displacement=0.3)   # above the maximum
+    with pytest.raises(ValueError, match="99th-percentile"):
+        dataclasses.replace(dense, moving_grain_displacement=1e-5)  # below the median
+
+
 def test_borderline_cases():
     t = RegimeThresholds()
     # Displacement just at the threshold counts as motion (< is strict) and is flagged.
