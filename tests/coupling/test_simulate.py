@@ -306,3 +306,19 @@ def test_paying_a_volume_change_keeps_the_ledger_of_filled_pores(loose):
     st2, paid, excess, pushed = sim._pay_volume_change(c.flow, vol, new_vol, 1e-9, c.net)
     assert excess == 0.0 and pushed == 0
     assert abs(float(st2.volume_error())) < 1e-13
+
+
+def test_regime_evidence_measures_the_grain_displacements(moving_run, loose):
+    """regime_evidence's displacement statistics are those of the final positions against
+    the packing, in units of d: max, median and the 99th percentile that rule 1 of the
+    classifier compares (checked against numpy on the same arrays; exact up to the float
+    ordering of np.quantile's interpolation, hence 1e-12)."""
+    pk, _ = loose
+    ev = sim.regime_evidence(moving_run, pk)
+    c = moving_run.final
+    disp = np.linalg.norm(np.asarray(c.grain_state.position) - pk.positions, axis=1) / pk.scene.mean_diameter
+    np.testing.assert_allclose(ev.max_grain_displacement, disp.max(), rtol=1e-12)
+    np.testing.assert_allclose(ev.median_grain_displacement, np.median(disp), rtol=1e-12)
+    np.testing.assert_allclose(ev.moving_grain_displacement, np.quantile(disp, 0.99), rtol=1e-12)
+    assert ev.median_grain_displacement <= ev.moving_grain_displacement <= ev.max_grain_displacement
+    assert ev.collective_displacement == ev.moving_grain_displacement > 0.1   # drainage moves the loose pack
