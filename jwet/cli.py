@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -136,7 +138,24 @@ def cmd_run(args) -> int:
         if args.checkpoint_every and c.step % args.checkpoint_every == 0:
             io.save_checkpoint(out_dir / "checkpoint.h5", c, packing, options)
 
-    result = sim.simulate(packing, fluid, material, options, progress=progress, state=coupled, checkpoint=checkpoint)
+    stop_signal = []
+
+    def request_stop(signum, frame):
+        if stop_signal:                      # a second signal: stop now, without the record
+            raise KeyboardInterrupt
+        stop_signal.append(signum)
+        print(f"\njwet run: {signal.Signals(signum).name}: stopping after this coupling step and writing "
+              "the record (send it again to abort)", file=sys.stderr, flush=True)
+
+    in_main_thread = threading.current_thread() is threading.main_thread()   # signal.signal's rule
+    handlers = ({sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+                if in_main_thread else {})
+    try:
+        result = sim.simulate(packing, fluid, material, options, progress=progress, state=coupled,
+                              checkpoint=checkpoint, stop=lambda: bool(stop_signal))
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
     if tty and args.verbose:
         print()
     evidence = sim.regime_evidence(result, packing)

@@ -615,17 +615,24 @@ def _move_network(c: Coupled, pos, geom_here, force: bool) -> None:
 
 def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None = None,
              options: CouplingOptions = CouplingOptions(), *, progress=None, state: Coupled | None = None,
-             checkpoint=None) -> SimulationResult:
+             checkpoint=None, stop=None) -> SimulationResult:
     """Run the coupled model to breakthrough (host loop; module docstring).
 
     ``progress(c)`` is called after every coupling step; ``checkpoint(c)`` too (the caller
     decides when to write one, :func:`jwet.io.save_checkpoint`). ``state`` continues a run.
+    ``stop()``, checked between coupling steps, ends the run early when it returns True: the
+    result then holds every completed step and its ``status`` is "stopped" (``jwet run``
+    asks for it on SIGINT or SIGTERM, so that a long run stopped by hand still writes its
+    record, figures and checkpoint).
     Raises :class:`SimulationError` when the flow or the grains fail.
     """
     c = init_coupled(packing, fluid, material, options) if state is None else state
     rec = _Recorder(c, options.measure_every)
     t0 = _time.perf_counter()
     while c.step < options.max_coupling_steps:
+        if stop is not None and stop():
+            rec.status = "stopped"
+            break
         c, flow_record, _ = coupled_step(c, options)
         rec.recorded_flow(flow_record)
         rec.recorded_step()

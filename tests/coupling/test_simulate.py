@@ -322,3 +322,16 @@ def test_regime_evidence_measures_the_grain_displacements(moving_run, loose):
     np.testing.assert_allclose(ev.moving_grain_displacement, np.quantile(disp, 0.99), rtol=1e-12)
     assert ev.median_grain_displacement <= ev.moving_grain_displacement <= ev.max_grain_displacement
     assert ev.collective_displacement == ev.moving_grain_displacement > 0.1   # drainage moves the loose pack
+
+
+def test_a_stopped_run_keeps_its_completed_steps(loose):
+    """``stop()`` (what ``jwet run`` sets on SIGINT/SIGTERM) is checked between coupling steps:
+    the run ends with status "stopped" and a record of exactly the completed steps, whose
+    volume balance holds as for any other run (1e-8, as above)."""
+    pk, fluid = loose
+    calls = []
+    res = sim.simulate(pk, fluid, options=sim.CouplingOptions(max_coupling_steps=N_STEPS),
+                       stop=lambda: calls.append(1) or len(calls) > 2)
+    assert res.status == "stopped"
+    assert res.final.step == 2 and res.n_invaded.shape == (2,) and res.time.shape == (2,)
+    assert np.max(np.abs(res.volume_error)) < 1e-8
