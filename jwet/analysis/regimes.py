@@ -42,8 +42,8 @@ Thresholds, and why:
     them by a sizeable fraction of d. The 99th percentile is used, not the maximum: a
     rattler (a grain outside the force network, free in its cage) is pushed across its cage
     by the fluid at any pressure, and one such grain must not make a dense pack a moving one.
-    The paper-scene run at θ = 120°, φ0 = 0.84 has one grain at 0.20 d, the next at
-    0.08 d and a 99th percentile of 0.012 d; the small-scene runs labelled I, II and IV have
+    The paper-scene run at θ = 120°, φ0 = 0.84 ends with 2 of 6480 grains past 0.1 d (the
+    largest 0.20 d) and a 99th percentile of 0.019 d; the small-scene runs labelled I, II and IV have
     99th percentiles of 0.96–3.3 d (hundreds of grains past 0.1 d). With 1 % of the grains
     allowed to move, a run "moves" when at least ~2 (tiny scene) to ~65 (paper scene) grains
     have moved by 0.1 d.
