@@ -282,10 +282,28 @@ def _rebuild_network(c: Coupled, positions):
                     np.where(holds, np.asarray(st.front_volume) / np.maximum(vol_old, 1e-300), 0.0))
     frac = np.clip(np.where(np.asarray(c.topology.pore_mask) & (vol_old > 0), frac, 0.0), 0.0, 1.0)
     plan = transfer_plan(c.topology, topo, pos, radii, c.spec)
-    frac_new, _ = remap_invaded_fraction(plan, frac, vol_old, np.asarray(geom.pore_volume))
+    frac_new, _ = remap_invaded_fraction(plan, frac, vol_old, np.asarray(geom.pore_volume),
+                                         receivers=_provisional_fronts(net, plan, frac))
     offset = float(st.invaded_volume) - float(np.sum(np.where(state == tr.INVADED, vol_old, 0.0)))
     st_new = _state_from_fractions(net, np.asarray(frac_new), st, offset)
     return topo, geom, net, st_new
+
+
+def _provisional_fronts(net, plan, frac_old) -> np.ndarray:
+    """The new network's front pores, from the area-weighted fractions of the remap's step 3
+    (before the per-cluster correction): not invaded, and next to an invaded pore or the
+    port. Volume that leaves its cluster goes to them (after the partly filled pores), so
+    invading fluid stays at the invaded cluster instead of being spread over the pack."""
+    from jwet.network.remap import remap_intensive
+
+    inv = net.invasion
+    mask = np.asarray(inv.pore_mask)
+    p = mask.size
+    s_mean = np.asarray(remap_intensive(plan, frac_old, p))
+    invaded = mask & (s_mean >= 1.0 - 1e-9)
+    nb = np.asarray(inv.neighbors)
+    next_to = ((nb >= 0) & invaded[np.clip(nb, 0, p - 1)]).any(1)
+    return mask & ~invaded & (next_to | np.asarray(inv.pore_inlet))
 
 
 def _remap_pressure(c: Coupled, topo, positions):

@@ -24,7 +24,14 @@ Scheme (host, numpy):
    neighbour through the bulge correction of :mod:`.geometry`) is put back into the
    same cluster: r_k > 0 is shared in proportion to the free volume V_j − W_j, r_k < 0 is
    taken in proportion to W_j. Only if a cluster lacks room does the remainder go to the
-   partly filled pores of the whole network (then to any pore with room).
+   partly filled pores of the whole network, then to the ``receivers`` (the caller's
+   choice: the coupled model passes the new network's front pores), and only then to any
+   pore with room. A cluster of fully invaded pores has no room, and its round-off
+   residual (a kept invaded pore's volume changes through the bulge correction) leaves it
+   at every re-triangulation: spread over every pore with room, it made every pore of the
+   network hold ~1e-31 m³ and so count as a front (11 917 of 13 238 pores after 128 steps
+   of the paper-scene drainage run), which also made the table refresh recompute every
+   pore.
 
 The result conserves Σ s V to round-off (≈1e-16 relative), keeps 0 ≤ s ≤ 1, leaves
 pores untouched by the rearrangement unchanged, keeps a fully invaded (or fully
@@ -188,7 +195,7 @@ def _spread(add, room, where):
     return put * r / tot, add - put
 
 
-def remap_invaded_fraction(plan: TransferPlan, fraction_old, volume_old, volume_new):
+def remap_invaded_fraction(plan: TransferPlan, fraction_old, volume_old, volume_new, receivers=None):
     """New invaded fractions s_j that conserve Σ s V exactly (module docstring, steps 3–4).
 
     Args:
@@ -196,6 +203,8 @@ def remap_invaded_fraction(plan: TransferPlan, fraction_old, volume_old, volume_
       fraction_old: (P_old,) invaded fraction s_i ∈ [0, 1] (0 on padded pores).
       volume_old: (P_old,) pore volumes of the *old* topology at the current positions.
       volume_new: (P_new,) pore volumes of the new topology at the same positions.
+      receivers: optional (P_new,) bool, the pores that take volume that left its cluster
+        when no partly filled pore has room (before any pore with room does).
     Returns:
       (fraction_new, info): (P_new,) fractions, and a dict with the invaded volumes before
       and after, the volume that had to leave its cluster, and any that found no room.
@@ -229,6 +238,10 @@ def remap_invaded_fraction(plan: TransferPlan, fraction_old, volume_old, volume_
         d, left = _spread(left, room, partly)
         w_new = w_new + d
         room = room - d
+        if receivers is not None:
+            d, left = _spread(left, room, valid_new & np.asarray(receivers, bool) & (room > 0))
+            w_new = w_new + d
+            room = room - d
         d, left = _spread(left, room, valid_new & (room > 0))
         w_new = w_new + d
     # A pore without void (a rim triangle covered by a grain pressed into the wall) holds

@@ -130,3 +130,33 @@ def test_remap_refuses_an_inverted_old_topology(rebuilt, dense):
     pos[a] = pos[b] + pos[c] - pos[a]      # a mirrored through the midpoint of b–c: (a, b, c) turns over
     with pytest.raises(ValueError, match="inverted"):
         transfer_plan(dense.topo, rebuilt["new"], pos, dense.radii, dense.spec)
+
+
+def test_volume_leaving_full_clusters_goes_to_the_receivers(rebuilt):
+    """A sharp front: pores within 1.2 mm fully invaded, none partly filled. The kept
+    invaded pores have no room, so a positive residual of their clusters (volume changes of
+    kept pores, round-off) must leave them. Without ``receivers`` it is spread over every
+    pore with room, the whole defending pack (each holding ~1e-20 of its volume, and so
+    counted as a front by the coupling); with them it stays in the receivers (here a ring of
+    pores just outside the invaded region) and nowhere else. Σ s V is conserved either way
+    (1e-12 relative: round-off of sums over ~1000 pores)."""
+    plan = rebuilt["plan"]
+    v_old = np.asarray(rebuilt["old_geom"].pore_volume)
+    v_new = np.asarray(rebuilt["new_geom"].pore_volume)
+    old_mask, new_mask = np.asarray(rebuilt["old"].pore_mask), np.asarray(rebuilt["new"].pore_mask)
+    r_old = np.sqrt((np.asarray(rebuilt["old_geom"].pore_coords) ** 2).sum(1))
+    r_new = np.sqrt((np.asarray(rebuilt["new_geom"].pore_coords) ** 2).sum(1))
+    s = np.where(old_mask & (r_old < 1.2e-3), 1.0, 0.0)
+    # make the invaded clusters hold more than fits: the old volumes 1e-6 larger
+    v_old_plus = np.where(s > 0, v_old * (1 + 1e-6), v_old)
+    far = new_mask & (r_new > 2.0e-3)
+    spread, _ = remap_invaded_fraction(plan, s, v_old_plus, v_new)
+    assert np.count_nonzero(spread[far]) > 0.9 * far.sum()          # the leak the receivers stop
+    ring = new_mask & (r_new > 1.2e-3) & (r_new < 1.5e-3)
+    kept, info = remap_invaded_fraction(plan, s, v_old_plus, v_new, receivers=ring)
+    assert np.count_nonzero(kept[far]) == 0
+    assert kept[ring].max() > 0
+    total = (s * v_old_plus).sum()
+    for got in (spread, kept):
+        assert abs((got * v_new).sum() - total) <= 1e-12 * total
+    assert info["unplaced"] == 0.0
