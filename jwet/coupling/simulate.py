@@ -199,6 +199,12 @@ def grain_facing_pressure(net, tables, st: fi.FlowState, previous) -> jax.Array:
     return jnp.where(st.pore_state == tr.TRAPPED, previous, pressure)
 
 
+def _neighbour_flags(neighbors, flags) -> np.ndarray:
+    """(P, 3) bool: throat slot m of pore i leads to a pore with ``flags`` set (−1 slots: False)."""
+    nb = np.asarray(neighbors)
+    return (nb >= 0) & flags[np.clip(nb, 0, flags.size - 1)]
+
+
 def reachable_pores(net, st: fi.FlowState, options: CouplingOptions) -> np.ndarray:
     """Pores within ``invasions_per_step + 1`` throats of the invaded cluster (the front and
     the pores it can reach in one flow advance): the rows whose thresholds must follow the
@@ -213,7 +219,7 @@ def reachable_pores(net, st: fi.FlowState, options: CouplingOptions) -> np.ndarr
     mask = np.asarray(inv.pore_mask)
     reach = (state == tr.INVADED) | (state == tr.FRONT) | (np.asarray(inv.pore_inlet) & mask)
     for _ in range(options.invasions_per_step + 1):
-        grow = np.any((nb >= 0) & reach[np.clip(nb, 0, p - 1)], axis=1)
+        grow = _neighbour_flags(nb, reach).any(1)
         reach = reach | (grow & mask)
     ids = np.flatnonzero(reach & mask & (state != tr.INVADED) & (state != tr.TRAPPED))
     if ids.size == 0:
@@ -301,8 +307,7 @@ def _provisional_fronts(net, plan, frac_old) -> np.ndarray:
     p = mask.size
     s_mean = np.asarray(remap_intensive(plan, frac_old, p))
     invaded = mask & (s_mean >= 1.0 - 1e-9)
-    nb = np.asarray(inv.neighbors)
-    next_to = ((nb >= 0) & invaded[np.clip(nb, 0, p - 1)]).any(1)
+    next_to = _neighbour_flags(inv.neighbors, invaded).any(1)
     return mask & ~invaded & (next_to | np.asarray(inv.pore_inlet))
 
 
@@ -330,8 +335,7 @@ def _state_from_fractions(net, frac, st: fi.FlowState, offset: float = 0.0) -> f
     mask = np.asarray(inv.pore_mask)
     invaded = mask & (frac >= 1.0 - 1e-9)
     partial = mask & ~invaded & (frac > 0.0)
-    nb = np.asarray(inv.neighbors)
-    nb_inv = (nb >= 0) & invaded[np.clip(nb, 0, p - 1)]
+    nb_inv = _neighbour_flags(inv.neighbors, invaded)
     menisc = (nb_inv * np.array([1, 2, 4])).sum(1).astype(np.int32)
     front = mask & ~invaded & (partial | nb_inv.any(1) | np.asarray(inv.pore_inlet))
     state = np.where(invaded, tr.INVADED, np.where(front, tr.FRONT, tr.DEFENDING)).astype(np.int8)
