@@ -34,7 +34,6 @@ from jwet.analysis.regimes import REGIMES, RegimeEvidence, RegimeThresholds, cla
 from jwet.coupling import simulate as sim  # noqa: E402
 
 HERE = Path(__file__).parent
-GAMMA = 13e-3
 
 
 def main(argv=None):
@@ -64,7 +63,7 @@ def main(argv=None):
     # the cavity criterion relative to the leg's first measure, as jwet run does (simulate.regime_thresholds)
     thresholds = RegimeThresholds(cavity_area_ratio=sim.CAVITY_GROWTH * cavity0 / (np.pi * scene.inner_radius ** 2))
     label, reasons = classify(evidence, thresholds)
-    p_star = steps_p / (GAMMA / d)
+    p_star = steps_p / (float(fluid.surface_tension) / d)   # P* = P/(γ/d), γ of the run
     doc = {
         "benchmark": "summarize_run", "date": time.strftime("%Y-%m-%d %H:%M:%S"), "run_dir": str(run_dir),
         "scene": scene.name, "n_grains": int(pk.n_grains), "phi0": float(pk.phi0),
