@@ -286,13 +286,23 @@ def _rebuild_network(c: Coupled, positions):
     holds = (state == tr.FRONT) | (state == tr.TRAPPED)
     frac = np.where(state == tr.INVADED, 1.0,
                     np.where(holds, np.asarray(st.front_volume) / np.maximum(vol_old, 1e-300), 0.0))
-    frac = np.clip(np.where(np.asarray(c.topology.pore_mask) & (vol_old > 0), frac, 0.0), 0.0, 1.0)
+    counted = np.asarray(c.topology.pore_mask) & (vol_old > 0)
+    frac = np.clip(np.where(counted, frac, 0.0), 0.0, 1.0)
     plan = transfer_plan(c.topology, topo, pos, radii, c.spec)
     frac_new, _ = remap_invaded_fraction(plan, frac, vol_old, np.asarray(geom.pore_volume),
                                          receivers=_provisional_fronts(net, plan, frac))
-    offset = float(st.invaded_volume) - float(np.sum(np.where(state == tr.INVADED, vol_old, 0.0)))
+    # the offset over the same pores as the fractions: a pore without volume (V ≤ 0) must
+    # not leave its V in the offset (an invaded sliver with V = −4.4e-13 m³ once gained the
+    # ledger 3.8e-4 of the injected volume); fluid the fractions cannot carry (v outside
+    # [0, V]) is lost and counted by the caller
+    offset = float(st.invaded_volume) - float(np.sum(np.where((state == tr.INVADED) & counted, vol_old, 0.0)))
     st_new = _state_from_fractions(net, np.asarray(frac_new), st, offset)
     return topo, geom, net, st_new
+
+
+def _held(st: fi.FlowState) -> float:
+    """The ledger's invading volume Σ v + invaded volume [m³]."""
+    return float(np.sum(np.asarray(st.front_volume))) + float(st.invaded_volume)
 
 
 def _provisional_fronts(net, plan, frac_old) -> np.ndarray:
@@ -629,6 +639,7 @@ def _move_network(c: Coupled, pos, geom_here, force: bool) -> None:
     t = c._tick("geometry", t)
     if force or bool(needs_retriangulation(c.topology, geom_here, pos, c.grains.radius, c.spec)):
         topo, geom, net, st = _rebuild_network(c, pos)
+        c.excess_volume += _held(c.flow) - _held(st)
         c.retriangulations += 1
         c.pore_pressure = _remap_pressure(c, topo, pos)
         c.topology, c.geometry, c.net, c.flow = topo, geom, net, _typed_like(c.flow, st)

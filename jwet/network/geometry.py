@@ -140,6 +140,43 @@ def _wedge_contains(e1, e2, u):
     return (cg.cross(e1, u) >= 0) & (cg.cross(e2, u) < 0)
 
 
+def _bulge_destinations(idx, valid, moved, tri, pv, nb, pos, r, n_p):
+    """Where the bulges b_{v,T} of Eq. (1) lie: (P,) the bulge area each pore holds.
+
+    A bulge crosses the edge of T opposite v into the neighbour N. The part |D_v ∩ N| is
+    N's; what is left (b − |D_v ∩ N|, the disk passing through N, as it does through a
+    sliver pore with an obtuse vertex) is N's neighbour's across the edge it leaves N by,
+    split between the pores across N's two other edges by the disk's area in each (exact
+    when the disk reaches them only through N). Giving all of b to N, as Eq. (1) reads, once made a sliver pore's area
+    negative (−1.3e-9 m² against 2.1e-9 m² by quadrature) and its neighbour's too large by
+    the same 3.4e-9 m². A bulge that passes a second pore is not followed further.
+    """
+    t, k = idx // 3, idx % 3
+    b = moved.ravel()[idx]
+    n1 = nb[t, k]
+    live = valid & (n1 >= 0) & (b > 0)
+    n1c = jnp.where(live, n1, 0)
+    centre = pos[pv[t, k]]
+    rad_v = r[t, k]
+    in_n1 = jnp.minimum(cg.disk_triangle(tri[n1c], centre, rad_v)[0], b)
+    rest = jnp.where(live, b - in_n1, 0.0)
+    # N's exit edges are those opposite the vertices it shares with T; across the edge
+    # opposite N's vertex j lies nb[N, j]. The rest is split by the disk's area in each.
+    shared = (pv[n1c][:, :, None] == pv[t][:, None, :]).any(-1)                 # (L, 3)
+    n2 = nb[n1c]
+    onward_ok = live[:, None] & shared & (n2 >= 0)
+    n2c = jnp.where(onward_ok, n2, 0)
+    in_n2 = cg.disk_triangle(tri[n2c], centre[:, None, :], jnp.broadcast_to(rad_v[:, None], n2c.shape))[0]
+    weight = jnp.where(onward_ok, jnp.maximum(in_n2, 0.0), 0.0)
+    total = weight.sum(1)
+    onward = rest > 0
+    share = jnp.where((onward & (total > 0))[:, None], rest[:, None] * weight / jnp.where(total > 0, total, 1.0)[:, None], 0.0)
+    keep = jnp.where(live, b - share.sum(1), 0.0)
+    holder = jnp.concatenate([jnp.where(live, n1, n_p), jnp.where(share > 0, n2, n_p).ravel()])
+    area = jnp.concatenate([keep, share.ravel()])
+    return jax.ops.segment_sum(area, holder, num_segments=n_p + 1)[:n_p]
+
+
 @functools.partial(jax.jit, static_argnames=("spec",))
 def network_geometry(topology: Topology, positions, radii, spec: sp.NetworkSpec) -> Geometry:
     """Pore and throat geometry, Eqs. (1)–(3), for grains at ``positions`` on ``topology``.
@@ -198,7 +235,7 @@ def network_geometry(topology: Topology, positions, radii, spec: sp.NetworkSpec)
     lanes_ok = lanes_ok & ~over
     nb = topology.pore_neighbors
     moved = jnp.where((nb >= 0) & pmask[:, None], bulge, 0.0)
-    incoming = jax.ops.segment_sum(moved.ravel(), jnp.where(nb >= 0, nb, n_p).ravel(), num_segments=n_p + 1)[:n_p]
+    incoming = _bulge_destinations(idx, valid, moved, tri, pv, nb, pos, r, n_p)
     void = cell - sector.sum(1) + moved.sum(1) - incoming
 
     # Lenses of overlapping grains: half to each pore of their edge.

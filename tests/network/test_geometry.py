@@ -2,6 +2,7 @@
 
 import math
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -71,6 +72,40 @@ def test_pore_void_areas_against_quadrature(request, which):
         err = [abs(area[i] - quadrature_void_area(vpos[pv[i]], c.pos, c.radii, c.scene)) / cell[i]
                for i in np.flatnonzero(pick & np.asarray(c.topo.pore_mask))]
     assert max(err) < 1e-9
+
+
+def test_a_bulge_passing_through_a_sliver_pore():
+    # A moving pack (the small II run, θ 90°, φ0 0.77, at coupling step 258) made a
+    # sliver pore (vertex angles 0.20, 2.83, 0.10 rad) through which the neighbouring
+    # grain's bulge passes into the pore beyond. Giving that whole bulge to the sliver,
+    # as Eq. (1) reads, made its area −1.3e-9 m² (quadrature: +2.1e-9) and the next pore's
+    # 3.4e-9 m² too large; the negative volume then leaked 3.8e-4 of the injected volume
+    # out of the ledger at the re-triangulation. The bulge is followed into the second pore
+    # (_bulge_destinations). Same 1e-9 of the cell area as the quadrature test above; the
+    # whole network's void still sums to Eq. (2).
+    from jwet.network.triangulate import Topology
+    from jwet.scene import scene_by_name
+
+    data = np.load(Path(__file__).parents[1] / "data" / "sliver_pore_network.npz")
+    topo = Topology(**{k.split(".", 1)[1]: jnp.asarray(data[k]) for k in data.files if k.startswith("topology.")})
+    pos, radii = data["positions"], data["radii"]
+    scene = scene_by_name("small")
+    spec = network_spec(scene, len(radii))
+    geom = network_geometry(topo, pos, radii, spec)
+    assert int(geom.error) == 0
+    area = np.asarray(geom.pore_area)
+    cell = np.asarray(geom.pore_cell_area)
+    pv = np.asarray(topo.pore_vertices)
+    mask = np.asarray(topo.pore_mask)
+    assert area[mask].min() > 0
+    sliver = 257
+    assert np.asarray(geom.pore_angles)[sliver].max() > 2.8
+    vpos, _ = vertex_arrays(pos, radii, spec)
+    for p in [sliver, *np.asarray(topo.pore_neighbors)[sliver]]:
+        ref = quadrature_void_area(vpos[pv[p]], pos, radii, scene)
+        assert abs(area[p] - ref) < 1e-9 * cell[p], p
+    ref_total = analytic_void_area(pos, radii, scene)
+    assert abs(area[mask].sum() - ref_total) < 1e-12 * ref_total
 
 
 #: Hand configurations sit here, off the axes and clear of the port, so that no three of
