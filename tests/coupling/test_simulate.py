@@ -234,6 +234,30 @@ def test_retriangulation_keeps_the_fluid_of_trapped_pores(loose):
     np.testing.assert_allclose(_held(st2, net2.pore_volume), held, rtol=1e-12)
 
 
+def test_retriangulation_keeps_the_ledger_with_a_pore_of_no_volume(loose):
+    """An invaded pore whose computed volume is ≤ 0 (a sliver pore before the geometry
+    followed bulges through it, test_a_bulge_passing_through_a_sliver_pore) carries no
+    fraction into the remap; the ledger's offset must leave its volume out too. It once
+    kept it, and the ledger gained |V| (3.8e-4 of the injected volume in the small II run).
+    Here one invaded pore's volume is set to −0.3 of its true value: the ledger
+    Σ v + invaded volume after the re-triangulation equals the one before to 1e-12
+    relative (round-off of sums over ~100 pores)."""
+    from jwet.flow import trapping as tr
+
+    pk, fluid = loose
+    c = sim.init_coupled(pk, fluid)
+    _inlet_fan_invaded(c)
+    vol = np.asarray(c.net.pore_volume).copy()
+    p = np.flatnonzero(np.asarray(c.flow.pore_state) == tr.INVADED)[0]
+    vol[p] *= -0.3
+    c.net = dataclasses.replace(c.net, pore_volume=jnp.asarray(vol))
+    inv = np.asarray(c.flow.pore_state) == tr.INVADED
+    c.flow = dataclasses.replace(c.flow, invaded_volume=float(vol[inv].sum()))
+    before = sim._held(c.flow)
+    _, _, _, st2 = sim._rebuild_network(c, np.asarray(c.grain_state.position))
+    np.testing.assert_allclose(sim._held(st2), before, rtol=1e-12)
+
+
 def test_network_follows_grains_that_travel_far_in_one_relaxation(loose):
     """A loose pack can move grains so far in one capped relaxation that the old topology
     inverts pores at the new positions, where the fluid cannot be remapped (a small-scene
