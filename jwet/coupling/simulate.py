@@ -282,12 +282,7 @@ def _rebuild_network(c: Coupled, positions):
     net = flow_network(topo, geom, pos, radii, c.spec)
     vol_old = np.asarray(c.net.pore_volume)
     state = np.asarray(st.pore_state)
-    # trapped pores keep the invading fluid they held when they were cut off (a frozen v)
-    holds = (state == tr.FRONT) | (state == tr.TRAPPED)
-    frac = np.where(state == tr.INVADED, 1.0,
-                    np.where(holds, np.asarray(st.front_volume) / np.maximum(vol_old, 1e-300), 0.0))
-    counted = np.asarray(c.topology.pore_mask) & (vol_old > 0)
-    frac = np.clip(np.where(counted, frac, 0.0), 0.0, 1.0)
+    frac, counted = _invaded_fractions(c)
     plan = transfer_plan(c.topology, topo, pos, radii, c.spec)
     frac_new, _ = remap_invaded_fraction(plan, frac, vol_old, np.asarray(geom.pore_volume),
                                          receivers=_provisional_fronts(net, plan, frac))
@@ -298,6 +293,32 @@ def _rebuild_network(c: Coupled, positions):
     offset = float(st.invaded_volume) - float(np.sum(np.where((state == tr.INVADED) & counted, vol_old, 0.0)))
     st_new = _state_from_fractions(net, np.asarray(frac_new), st, offset)
     return topo, geom, net, st_new
+
+
+def _invaded_fractions(c: Coupled):
+    """The invaded fraction s of each pore of the current network (1 invaded, v/V in a front
+    or trapped pore, 0 otherwise) for the remap, and the pores it counts (masked, V > 0).
+    Trapped pores keep the invading fluid they held when they were cut off (a frozen v)."""
+    vol = np.asarray(c.net.pore_volume)
+    state = np.asarray(c.flow.pore_state)
+    holds = (state == tr.FRONT) | (state == tr.TRAPPED)
+    frac = np.where(state == tr.INVADED, 1.0,
+                    np.where(holds, np.asarray(c.flow.front_volume) / np.maximum(vol, 1e-300), 0.0))
+    counted = np.asarray(c.topology.pore_mask) & (vol > 0)
+    return np.clip(np.where(counted, frac, 0.0), 0.0, 1.0), counted
+
+
+def _unremappable_volume(c: Coupled) -> float:
+    """Invading fluid that the fractions of :func:`_invaded_fractions` cannot carry through
+    a re-triangulation (v of a pore with V ≤ 0, v < 0 or v > V): lost there [m³]; zero, not
+    round-off, when every front volume fits its pore."""
+    vol = np.asarray(c.net.pore_volume)
+    state = np.asarray(c.flow.pore_state)
+    holds = (state == tr.FRONT) | (state == tr.TRAPPED)
+    _, counted = _invaded_fractions(c)
+    v = np.asarray(c.flow.front_volume)
+    lost = np.where(~counted, v, np.where(v < 0, v, np.maximum(v - vol, 0.0)))
+    return float(np.sum(np.where(holds, lost, 0.0)))
 
 
 def _held(st: fi.FlowState) -> float:
@@ -638,8 +659,8 @@ def _move_network(c: Coupled, pos, geom_here, force: bool) -> None:
     c.pushed_invasions += pushed
     t = c._tick("geometry", t)
     if force or bool(needs_retriangulation(c.topology, geom_here, pos, c.grains.radius, c.spec)):
+        c.excess_volume += _unremappable_volume(c)
         topo, geom, net, st = _rebuild_network(c, pos)
-        c.excess_volume += _held(c.flow) - _held(st)
         c.retriangulations += 1
         c.pore_pressure = _remap_pressure(c, topo, pos)
         c.topology, c.geometry, c.net, c.flow = topo, geom, net, _typed_like(c.flow, st)
