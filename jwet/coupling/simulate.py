@@ -321,11 +321,6 @@ def _unremappable_volume(c: Coupled) -> float:
     return float(np.sum(np.where(holds, lost, 0.0)))
 
 
-def _held(st: fi.FlowState) -> float:
-    """The ledger's invading volume Σ v + invaded volume [m³]."""
-    return float(np.sum(np.asarray(st.front_volume))) + float(st.invaded_volume)
-
-
 def _provisional_fronts(net, plan, frac_old) -> np.ndarray:
     """The new network's front pores, from the area-weighted fractions of the remap's step 3
     (before the per-cluster correction): not invaded, and next to an invaded pore or the

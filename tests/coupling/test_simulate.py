@@ -253,9 +253,12 @@ def test_retriangulation_keeps_the_ledger_with_a_pore_of_no_volume(loose):
     c.net = dataclasses.replace(c.net, pore_volume=jnp.asarray(vol))
     inv = np.asarray(c.flow.pore_state) == tr.INVADED
     c.flow = dataclasses.replace(c.flow, invaded_volume=float(vol[inv].sum()))
-    before = sim._held(c.flow)
+    def ledger(st):
+        return float(np.sum(st.front_volume)) + float(st.invaded_volume)
+
+    before = ledger(c.flow)
     _, _, _, st2 = sim._rebuild_network(c, np.asarray(c.grain_state.position))
-    np.testing.assert_allclose(sim._held(st2), before, rtol=1e-12)
+    np.testing.assert_allclose(ledger(st2), before, rtol=1e-12)
 
 
 def test_network_follows_grains_that_travel_far_in_one_relaxation(loose):
