@@ -144,12 +144,12 @@ def _bulge_destinations(idx, valid, moved, tri, pv, nb, pos, r, n_p):
     """Where the bulges b_{v,T} of Eq. (1) lie: (P,) the bulge area each pore holds.
 
     A bulge crosses the edge of T opposite v into the neighbour N. The part |D_v ∩ N| is
-    N's; what is left (b − |D_v ∩ N|, the disk passing through N, as it does through a
-    sliver pore with an obtuse vertex) is N's neighbour's across the edge it leaves N by,
-    split between the pores across N's two other edges by the disk's area in each (exact
-    when the disk reaches them only through N). Giving all of b to N, as Eq. (1) reads, once made a sliver pore's area
-    negative (−1.3e-9 m² against 2.1e-9 m² by quadrature) and its neighbour's too large by
-    the same 3.4e-9 m². A bulge that passes a second pore is not followed further.
+    N's; what is left (b − |D_v ∩ N|: the disk passes through N, as through a sliver pore
+    with an obtuse vertex) goes to the pores across N's two other edges, split by the
+    disk's area in each (exact when the disk reaches them only through N). Giving all of b
+    to N, as Eq. (1) reads, once made a sliver pore's area negative (−1.3e-9 m² against
+    2.1e-9 m² by quadrature) and its neighbour's too large by the same 3.4e-9 m². A bulge
+    that passes a second pore is not followed further.
     """
     t, k = idx // 3, idx % 3
     b = moved.ravel()[idx]
