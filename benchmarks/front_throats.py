@@ -43,7 +43,8 @@ from jwet.flow.trapping import INVADED  # noqa: E402
 from jwet.network.conductance import bead_floor_aperture  # noqa: E402
 
 HERE = Path(__file__).parent
-GAMMA = 13e-3   # the paper's surface tension [N/m] (P* = P/(γ/d), as jwet run reports)
+#: γ [N/m] of records written before run.h5 stored it (the paper's; every run so far used it)
+PAPER_GAMMA = 13e-3
 
 
 def front_throats(positions, radii, triangles, states, theta, gap, mean_diameter):
@@ -94,13 +95,14 @@ def main(argv=None):
         scene = json.loads(f.attrs["scene"])
         theta = float(f.attrs["contact_angle"])
         phi0 = float(f.attrs["phi0"])
+        gamma = float(f.attrs.get("surface_tension", PAPER_GAMMA))   # P* = P/(γ/d), as jwet run reports
         radii = f["grains/radius"][:]
         xs, tris, sts = f["snapshots/positions"][:], f["snapshots/pore_triangles"][:], f["snapshots/pore_states"][:]
         mt = f["measures/time"][:]
         cavity = f["measures/cavity_area"][:] / (np.pi * scene["inner_radius"] ** 2)
         ft, fp = f["flow/time"][:], f["flow/inlet_pressure"][:]
     d, h = scene["mean_diameter"], scene["gap"]
-    p_scale = GAMMA / d
+    p_scale = gamma / d
     rows = []
     for k in range(len(mt)):
         s = front_throats(xs[k], radii, tris[k], sts[k], theta, h, d)

@@ -82,7 +82,7 @@ def main(argv=None):
     def progress(c, t0=t0):
         if c.step % 20 == 0:
             print(f"  θ {float(c.fluid.contact_angle):g}°: step {c.step} invaded {int(c.flow.n_invaded)} "
-                  f"P* {float(c.flow.inlet_pressure) / (13e-3 / c.scene.mean_diameter):.2f} "
+                  f"P* {float(c.flow.inlet_pressure) / (float(c.fluid.surface_tension) / c.scene.mean_diameter):.2f} "
                   f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
 
     if args.batch:
@@ -115,7 +115,7 @@ def report(doc, scene_name, out_dir, case, res, pk, wall):
     theta, phi0 = CASES[case]
     ev = sim.regime_evidence(res, pk)
     label, reasons = classify(ev, sim.regime_thresholds(res, pk.scene))
-    gd = 13e-3 / pk.scene.mean_diameter
+    gd = float(res.final.fluid.surface_tension) / pk.scene.mean_diameter
     c = res.final
     expected = case.split("@")[0]
     p_star = res.inlet_pressure / gd

@@ -112,7 +112,7 @@ def cmd_run(args) -> int:
                                       frozen=args.frozen)
         coupled = None
     scene = packing.scene
-    gd = 13e-3 / scene.mean_diameter
+    gd = float(fluid.surface_tension) / scene.mean_diameter      # the unit of P*
     theta = float(fluid.contact_angle)
     print(f"jwet run: scene {scene.name!r}, {packing.n_grains} grains, phi0 = {packing.phi0:.3f}, theta = {theta:g} deg, "
           f"Q = {float(fluid.injection_rate):.3g} m^3/s (Ca* = {float(fi.capillary_number(fluid, scene)):.3g})",

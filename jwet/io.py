@@ -201,7 +201,8 @@ def save_simulation(path: str | Path, result, packing: Packing, info: dict | Non
     phi_invaded, cavity_radius, tau_max, pressure_grains, contact_number); /snapshots/
     {positions (M,N,2), pore_states (M,P), pore_triangles (M,P,3,2)}; /flow/{time,
     inlet_pressure} per flow step; /events/{time, kind}; /grains as a packing file; attrs:
-    kind = "simulation", status, contact_angle, injection_rate, phi0, scene, info (JSON).
+    kind = "simulation", status, contact_angle, injection_rate, surface_tension,
+    viscosity_invading, viscosity_defending, phi0, seed, scene, info (JSON).
     """
     from jwet.flow.interface import EVENT_NAMES
 
@@ -214,6 +215,9 @@ def save_simulation(path: str | Path, result, packing: Packing, info: dict | Non
         f.attrs["status"] = result.status
         f.attrs["contact_angle"] = float(c.fluid.contact_angle)
         f.attrs["injection_rate"] = float(c.fluid.injection_rate)
+        f.attrs["surface_tension"] = float(c.fluid.surface_tension)
+        f.attrs["viscosity_invading"] = float(c.fluid.viscosity_invading)
+        f.attrs["viscosity_defending"] = float(c.fluid.viscosity_defending)
         f.attrs["phi0"] = packing.phi0
         f.attrs["seed"] = packing.seed
         f.attrs["scene"] = json.dumps(packing.scene.to_dict())

@@ -714,7 +714,7 @@ def regime_thresholds(result: SimulationResult, scene):
     return RegimeThresholds(cavity_area_ratio=CAVITY_GROWTH * initial)
 
 
-def regime_evidence(result: SimulationResult, packing, gamma=13e-3):
+def regime_evidence(result: SimulationResult, packing, gamma: float | None = None):
     """The measured quantities of :class:`jwet.analysis.regimes.RegimeEvidence` of a run.
 
     Displacements over all grains in units of d (maximum, median and 99th percentile);
@@ -724,6 +724,7 @@ def regime_evidence(result: SimulationResult, packing, gamma=13e-3):
     of φ outside the cavity (φ inside the interface minus φ0 when the mean P* < 0, as the
     paper measures capillary compaction); box-counting dimension and finger width
     (:func:`jwet.analysis.patterns.finger_width`, in d) of the invaded pores.
+    ``gamma`` (the γ of P*) defaults to the run's own surface tension.
     """
     from jwet.analysis.patterns import box_counting_dimension, finger_width
     from jwet.analysis.regimes import RegimeEvidence
@@ -731,6 +732,7 @@ def regime_evidence(result: SimulationResult, packing, gamma=13e-3):
     scene = packing.scene
     d = scene.mean_diameter
     c = result.final
+    gamma = float(c.fluid.surface_tension) if gamma is None else float(gamma)
     disp = np.linalg.norm(np.asarray(c.grain_state.position) - c.initial_positions, axis=1) / d
     disp = disp[np.asarray(c.grains.active)]      # padding grains of a batch never move
     t = np.concatenate([[0.0], result.time])

@@ -351,6 +351,32 @@ def test_regime_evidence_measures_the_grain_displacements(moving_run, loose):
     assert ev.collective_displacement == ev.moving_grain_displacement > 0.1   # drainage moves the loose pack
 
 
+def test_regime_evidence_scales_pressure_by_the_runs_own_surface_tension(moving_run, loose, tmp_path):
+    """P* = P_inj/(γ/d) takes γ from the run's fluid (it was the paper's 13e-3 hard-coded):
+    doubling γ halves every P* statistic, exactly but for one rounding of the scale (1e-14),
+    and an explicit ``gamma`` overrides it. The run record stores γ and both viscosities, so
+    that scripts reading run.h5 scale P* the same way."""
+    import h5py
+
+    from jwet import io
+
+    pk, fluid = loose
+    c = moving_run.final
+    ev = sim.regime_evidence(moving_run, pk)
+    doubled = dataclasses.replace(c.fluid, surface_tension=2.0 * c.fluid.surface_tension)
+    res2 = dataclasses.replace(moving_run, final=dataclasses.replace(c, fluid=doubled))
+    ev2 = sim.regime_evidence(res2, pk)
+    for name in ("mean_injection_pressure_star", "min_injection_pressure_star", "final_injection_pressure_star"):
+        np.testing.assert_allclose(getattr(ev2, name), 0.5 * getattr(ev, name), rtol=1e-14)
+    np.testing.assert_allclose(sim.regime_evidence(res2, pk, gamma=float(fluid.surface_tension))
+                               .mean_injection_pressure_star, ev.mean_injection_pressure_star, rtol=1e-14)
+    path = io.save_simulation(tmp_path / "run.h5", res2, pk)
+    with h5py.File(path, "r") as f:
+        assert f.attrs["surface_tension"] == 2.0 * float(fluid.surface_tension)
+        assert f.attrs["viscosity_defending"] == float(fluid.viscosity_defending)
+        assert f.attrs["viscosity_invading"] == float(fluid.viscosity_invading)
+
+
 def test_a_stopped_run_keeps_its_completed_steps(loose):
     """``stop()`` (what ``jwet run`` sets on SIGINT/SIGTERM) is checked between coupling steps:
     the run ends with status "stopped" and a record of exactly the completed steps, whose
