@@ -96,7 +96,7 @@ def run_variant(name, scene_name, theta, phi0, progress_every=25):
     res = sim.simulate(pk, fluid, options=options, progress=progress)
     wall = time.perf_counter() - t0
     ev = sim.regime_evidence(res, pk)
-    label, reasons = classify(ev, sim.regime_thresholds(res, pk.scene))
+    label, reasons = classify(ev, sim.regime_thresholds())
     c = res.final
     return res, dict(
         invasions_per_step=k, max_relax_steps=cap, seed=seed, n_grains=pk.n_grains, status=res.status,

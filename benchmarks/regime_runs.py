@@ -114,7 +114,7 @@ def report(doc, scene_name, out_dir, case, res, pk, wall):
     """Classify one run; its JSON entry, figures and HDF5 record."""
     theta, phi0 = CASES[case]
     ev = sim.regime_evidence(res, pk)
-    label, reasons = classify(ev, sim.regime_thresholds(res, pk.scene))
+    label, reasons = classify(ev, sim.regime_thresholds())
     gd = float(res.final.fluid.surface_tension) / pk.scene.mean_diameter
     c = res.final
     expected = case.split("@")[0]

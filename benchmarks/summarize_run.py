@@ -30,7 +30,7 @@ import h5py  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jwet import io, plot  # noqa: E402
-from jwet.analysis.regimes import REGIMES, RegimeEvidence, RegimeThresholds, classify  # noqa: E402
+from jwet.analysis.regimes import REGIMES, RegimeEvidence, classify  # noqa: E402
 from jwet.coupling import simulate as sim  # noqa: E402
 
 HERE = Path(__file__).parent
@@ -51,7 +51,6 @@ def main(argv=None):
         info = json.loads(f.attrs["info"]) if "info" in f.attrs else {}
         status = str(f.attrs.get("status", "unknown"))
         steps_t, steps_p = f["steps/time"][:], f["steps/inlet_pressure"][:]
-        cavity0 = float(f["measures/cavity_area"][0])
         volume_error = f["steps/volume_error"][:]
     disp = np.linalg.norm(np.asarray(c.grain_state.position) - c.initial_positions, axis=1) / d
     disp = disp[np.asarray(c.grains.active)]
@@ -60,9 +59,7 @@ def main(argv=None):
     ev.update(max_grain_displacement=float(disp.max()), median_grain_displacement=float(np.median(disp)),
               moving_grain_displacement=float(np.quantile(disp, 0.99)))
     evidence = RegimeEvidence(**ev)
-    # the cavity criterion relative to the leg's first measure, as jwet run does (simulate.regime_thresholds)
-    thresholds = RegimeThresholds(cavity_area_ratio=sim.CAVITY_GROWTH * cavity0 / (np.pi * scene.inner_radius ** 2))
-    label, reasons = classify(evidence, thresholds)
+    label, reasons = classify(evidence, sim.regime_thresholds())
     p_star = steps_p / (float(fluid.surface_tension) / d)   # P* = P/(γ/d), γ of the run
     doc = {
         "benchmark": "summarize_run", "date": time.strftime("%Y-%m-%d %H:%M:%S"), "run_dir": str(run_dir),

@@ -159,7 +159,7 @@ def cmd_run(args) -> int:
     if tty and args.verbose:
         print()
     evidence = sim.regime_evidence(result, packing)
-    label, reasons = classify(evidence, sim.regime_thresholds(result, scene))
+    label, reasons = classify(evidence, sim.regime_thresholds())
     info = {"regime": label, "regime_name": REGIMES[label], "reasons": reasons,
             "evidence": dataclasses.asdict(evidence), "wall_time_s": time.perf_counter() - t0,
             "timings_s": result.final.timings, "retriangulations": result.final.retriangulations}

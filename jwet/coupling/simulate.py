@@ -700,18 +700,20 @@ def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None 
 CAVITY_GROWTH = 2.0
 
 
-def regime_thresholds(result: SimulationResult, scene):
-    """The classifier's thresholds for a run: the cavity criterion relative to the run's own
-    start, ``CAVITY_GROWTH`` × the initial cavity (the port alone at the first measure: so 2
-    port areas; invading the port-fan pores without moving a grain gives ~1.14), so that it
-    means "the cavity keeps expanding" (the paper's regime I) in any cell size; the 5 port
-    areas of the default thresholds were paper-scale and more than the small cells allow
-    before breakthrough (the tiny drainage run reached 3.74). Chosen after the first regime
-    runs; see docs/analysis.md."""
+def regime_thresholds():
+    """The classifier's thresholds for a coupled run: the cavity criterion is ``CAVITY_GROWTH``
+    × the cavity before any invasion, which is the port alone (:func:`measures` counts the
+    port plus the invaded port-fan pores), so 2 port areas; invading the port-fan pores
+    without moving a grain gives ~1.14. It means "the cavity keeps expanding" (the paper's
+    regime I) in any cell size; the 5 port areas of the default thresholds were paper-scale
+    and more than the small cells allow before breakthrough (the tiny drainage run reached
+    3.74). Chosen after the first regime runs; see docs/analysis.md. A constant, not the
+    record's first measure: a leg restarted from a checkpoint starts with the cavity it has
+    grown (16.7 port areas at step 243 of the paper-scene 0.77 run), and twice that judged
+    the leg, not the run."""
     from jwet.analysis.regimes import RegimeThresholds
 
-    initial = float(result.cavity_area[0] / (np.pi * scene.inner_radius ** 2))
-    return RegimeThresholds(cavity_area_ratio=CAVITY_GROWTH * initial)
+    return RegimeThresholds(cavity_area_ratio=CAVITY_GROWTH)
 
 
 def regime_evidence(result: SimulationResult, packing, gamma: float | None = None):

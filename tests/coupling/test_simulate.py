@@ -377,6 +377,19 @@ def test_regime_evidence_scales_pressure_by_the_runs_own_surface_tension(moving_
         assert f.attrs["viscosity_invading"] == float(fluid.viscosity_invading)
 
 
+def test_the_cavity_threshold_is_twice_the_port_whatever_the_record_starts_with(loose):
+    """The cavity rule compares the cavity with the one before any invasion, the port alone:
+    measures() of a run at rest gives exactly one port area (the port plus no invaded pore;
+    one rounding, 1e-15), and the threshold is CAVITY_GROWTH port areas for every run. It
+    was twice the record's first measure, so a leg restarted with a grown cavity (16.7 port
+    areas in the paper-scene 0.77 run) was judged against 33 port areas and labelled II."""
+    pk, fluid = loose
+    c = sim.init_coupled(pk, fluid)
+    port = np.pi * pk.scene.inner_radius ** 2
+    np.testing.assert_allclose(sim.measures(c)["cavity_area"] / port, 1.0, rtol=1e-15)
+    assert sim.regime_thresholds().cavity_area_ratio == sim.CAVITY_GROWTH == 2.0
+
+
 def test_a_stopped_run_keeps_its_completed_steps(loose):
     """``stop()`` (what ``jwet run`` sets on SIGINT/SIGTERM) is checked between coupling steps:
     the run ends with status "stopped" and a record of exactly the completed steps, whose
