@@ -315,7 +315,7 @@ def _unremappable_volume(c: Coupled) -> float:
     vol = np.asarray(c.net.pore_volume)
     state = np.asarray(c.flow.pore_state)
     holds = (state == tr.FRONT) | (state == tr.TRAPPED)
-    counted = np.asarray(c.topology.pore_mask) & (vol > 0)      # as in _invaded_fractions
+    _, counted = _invaded_fractions(c)
     v = np.asarray(c.flow.front_volume)
     lost = np.where(~counted, v, np.where(v < 0, v, np.maximum(v - vol, 0.0)))
     return float(np.sum(np.where(holds, lost, 0.0)))
