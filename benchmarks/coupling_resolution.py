@@ -99,7 +99,7 @@ def run_variant(name, scene_name, theta, phi0, progress_every=25):
     label, reasons = classify(ev, sim.regime_thresholds())
     c = res.final
     return res, dict(
-        invasions_per_step=k, max_relax_steps=cap, seed=seed, n_grains=pk.n_grains, status=res.status,
+        invasions_per_step=k, max_relax_steps=cap, seed=seed, n_grains=pk.n_grains, status=str(res.status),
         label=label, reasons=reasons, evidence=dataclasses.asdict(ev), coupling_steps=c.step,
         invaded=int(c.flow.n_invaded), breakthrough_time_s=float(c.flow.time),
         relax_capped_fraction=float(np.mean(res.relax_steps >= cap)),

@@ -122,7 +122,7 @@ def report(doc, scene_name, out_dir, case, res, pk, wall):
     fifths = [float(np.mean(part)) for part in np.array_split(p_star, 5)] if p_star.size >= 5 else []
     doc["cases"][case] = dict(
         theta=theta, phi0=phi0, n_grains=pk.n_grains, label=label, expected=expected, regime_name=REGIMES[label],
-        reasons=reasons, evidence=dataclasses.asdict(ev), status=res.status, coupling_steps=c.step,
+        reasons=reasons, evidence=dataclasses.asdict(ev), status=str(res.status), coupling_steps=c.step,
         invaded=int(c.flow.n_invaded), breakthrough_time_s=float(c.flow.time),
         volume_error_max=float(np.max(np.abs(res.volume_error))), retriangulations=c.retriangulations,
         pushed_invasions=c.pushed_invasions, excess_volume_m3=c.excess_volume,

@@ -6,10 +6,25 @@ discrete element model of frictional Hertz-Mindlin disks in a radial Hele-Shaw c
 
 The package never changes JAX's global configuration at import. Float64 is the default
 precision; entry points check that ``jax_enable_x64`` is on (see :mod:`jwet.config`).
+
+Importing ``jwet`` (or the light modules :mod:`jwet.validate`, :mod:`jwet.scene`,
+:mod:`jwet.status`) does not import JAX: the command line checks its inputs before the
+heavy imports. The names below are loaded on first use.
 """
 
 __version__ = "0.1.0"
 
-from jwet.config import require_x64, x64_enabled  # noqa: F401
-from jwet.scene import Scene, scene_by_name, load_scene  # noqa: F401
-from jwet.params import GrainMaterial  # noqa: F401
+_LAZY = {"require_x64": "jwet.config", "x64_enabled": "jwet.config", "Scene": "jwet.scene",
+         "scene_by_name": "jwet.scene", "load_scene": "jwet.scene", "GrainMaterial": "jwet.params"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'jwet' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_LAZY))

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from jwet.validate import MATERIAL_RANGES, check_range, is_checkable
+
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
@@ -35,6 +37,15 @@ class GrainMaterial:
     friction: jax.Array | float = 0.3
     density: jax.Array | float = 1040.0
     local_damping: jax.Array | float = 0.7
+
+    def __post_init__(self):
+        # concrete values only: JAX rebuilds this pytree with tracers or placeholders inside
+        # jit/vmap, where the values were checked when they entered
+        where = "GrainMaterial"
+        for name, lo, hi, lo_open, hi_open, unit in MATERIAL_RANGES:
+            value = getattr(self, name)
+            if is_checkable(value):
+                check_range(name, value, lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit, source=where)
 
     def replace(self, **changes) -> "GrainMaterial":
         return dataclasses.replace(self, **changes)
@@ -58,6 +69,9 @@ class GrainMaterial:
     def effective_shear_modulus(self):
         """G* = G / (2(2 − ν)), the Mindlin modulus of a pair of like grains."""
         return self.shear_modulus / (2.0 * (2.0 - self.poisson_ratio))
+
+
+_MATERIAL_RANGES = MATERIAL_RANGES
 
 
 def stack(params_list):

@@ -22,6 +22,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from jwet.validate import InputError, check_range, warn_outside
+
 
 @dataclass(frozen=True)
 class Scene:
@@ -49,18 +51,25 @@ class Scene:
     diameter_truncation: float = 2.5
 
     def __post_init__(self):
-        if not (0.0 < self.inner_radius < self.outer_radius):
-            raise ValueError(
-                f"Scene {self.name!r}: need 0 < inner_radius < outer_radius, got "
-                f"{self.inner_radius} m and {self.outer_radius} m"
+        where = f"Scene {self.name!r}"
+        if not isinstance(self.name, str):
+            raise InputError(f"Scene name = {self.name!r}: expected a string")
+        for f in ("inner_radius", "outer_radius", "gap", "mean_diameter"):
+            check_range(f, getattr(self, f), 0.0, None, lo_open=True, unit="m", source=where)
+        check_range("diameter_cv", self.diameter_cv, 0.0, 0.5, hi_open=True, source=where)
+        check_range("diameter_truncation", self.diameter_truncation, 0.0, None, source=where)
+        if not self.inner_radius < self.outer_radius:
+            raise InputError(
+                f"{where}: need inner_radius < outer_radius, got {self.inner_radius:g} m and {self.outer_radius:g} m"
             )
-        if self.gap <= 0 or self.mean_diameter <= 0:
-            raise ValueError(f"Scene {self.name!r}: gap and mean_diameter must be positive")
-        if not (0.0 <= self.diameter_cv < 0.5):
-            raise ValueError(f"Scene {self.name!r}: diameter_cv must lie in [0, 0.5), got {self.diameter_cv}")
+        if self.diameter_truncation * self.diameter_cv >= 0.9:
+            raise InputError(
+                f"{where}: diameter_truncation × diameter_cv = {self.diameter_truncation * self.diameter_cv:g} "
+                "must be < 0.9 (the smallest grain, d (1 − truncation × cv), must keep a tenth of d)"
+            )
         if self.outer_radius - self.inner_radius < 4 * self.mean_diameter:
-            raise ValueError(
-                f"Scene {self.name!r}: the annulus ({self.outer_radius - self.inner_radius:.3g} m wide) "
+            raise InputError(
+                f"{where}: the annulus ({self.outer_radius - self.inner_radius:.3g} m wide) "
                 f"must be at least 4 grain diameters wide ({4 * self.mean_diameter:.3g} m)"
             )
 
@@ -102,13 +111,17 @@ class Scene:
 PHI_HEXAGONAL = math.pi / (2.0 * math.sqrt(3.0))
 
 
-def check_phi0(phi0: float) -> None:
-    """Refuse a packing fraction that no disordered disk packing can have."""
-    if not (0.0 < float(phi0) < PHI_HEXAGONAL):
-        raise ValueError(
-            f"phi0 = {phi0} is not a packing fraction of disks: it must lie in (0, {PHI_HEXAGONAL:.4f}) "
-            "(0.9069 is the hexagonal close packing; the paper spans 0.68 to 0.84)"
-        )
+#: The φ0 range of the paper (and of jwet's checks against it).
+PHI0_CHECKED = (0.68, 0.84)
+
+
+def check_phi0(phi0: float, source: str | None = None, *, warn: bool = False) -> None:
+    """Refuse a packing fraction that no disordered disk packing can have; with ``warn``,
+    warn when it lies outside the paper's 0.68–0.84 (allowed, but unchecked)."""
+    check_range("phi0", phi0, 0.0, PHI_HEXAGONAL, lo_open=True, hi_open=True, source=source)
+    if warn:
+        warn_outside("phi0", phi0, *PHI0_CHECKED, why="the paper's range, on which jwet was checked",
+                     source=source)
 
 
 _NAMED = {
@@ -126,20 +139,41 @@ def scene_by_name(name: str) -> Scene:
     """One of the named scenes (``paper``, ``medium``, ``small``, ``tiny``, ``large``)."""
     try:
         return _NAMED[name]
-    except KeyError:
-        raise ValueError(f"unknown scene {name!r}; named scenes are {', '.join(SCENE_NAMES)}") from None
+    except (KeyError, TypeError):
+        raise InputError(f"unknown scene {name!r}; named scenes are {', '.join(SCENE_NAMES)}, "
+                         "or give a .toml file") from None
 
 
-def scene_from_dict(table: dict) -> Scene:
-    """A scene from a mapping; ``base = "<name>"`` starts from a named scene."""
+_FLOAT_FIELDS = ("inner_radius", "outer_radius", "gap", "mean_diameter", "diameter_cv", "diameter_truncation")
+
+
+def scene_from_dict(table: dict, source: str | None = None) -> Scene:
+    """A scene from a mapping; ``base = "<name>"`` starts from a named scene. Values are
+    type-checked (numbers for lengths, a string for the name) with ``source`` in the message."""
+    if not isinstance(table, dict):
+        raise InputError(f"scene{_at(source)}: expected a table of scene keys, got {type(table).__name__}")
     table = dict(table)
     base = table.pop("base", None)
     fields = {f.name for f in dataclasses.fields(Scene)}
     unknown = set(table) - fields
     if unknown:
-        raise ValueError(f"unknown scene keys {sorted(unknown)}; known keys are {sorted(fields)}")
+        raise InputError(f"unknown scene keys {sorted(unknown)}{_at(source)}; known keys are {sorted(fields)}")
+    for k in _FLOAT_FIELDS:
+        if k in table:
+            v = table[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise InputError(f"scene key {k} = {v!r}{_at(source)}: expected a number (SI units)")
+            table[k] = float(v)
+    if "name" in table and not isinstance(table["name"], str):
+        raise InputError(f"scene key name = {table['name']!r}{_at(source)}: expected a string")
+    if base is not None and not isinstance(base, str):
+        raise InputError(f"scene key base = {base!r}{_at(source)}: expected a scene name")
     start = scene_by_name(base) if base else Scene()
     return start.replace(**table)
+
+
+def _at(source):
+    return f" (from {source})" if source else ""
 
 
 def load_scene(path_or_name: str | Path) -> Scene:
@@ -150,10 +184,22 @@ def load_scene(path_or_name: str | Path) -> Scene:
         [scene]
         base = "paper"          # optional: start from a named scene
         outer_radius = 6.0e-3   # metres
+
+    Raises :class:`~jwet.validate.InputError` (one line) for a missing, unreadable or
+    malformed file, a folder, an unknown name or a value of the wrong type or range.
     """
     p = Path(path_or_name)
+    if p.is_dir():
+        raise InputError(f"scene {str(path_or_name)!r} is a folder: give a scene name or a .toml file")
     if p.suffix == ".toml" or p.exists():
-        with open(p, "rb") as fh:
-            doc = tomllib.load(fh)
-        return scene_from_dict(doc.get("scene", doc))
+        try:
+            with open(p, "rb") as fh:
+                doc = tomllib.load(fh)
+        except FileNotFoundError:
+            raise InputError(f"scene file {str(p)!r} does not exist") from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise InputError(f"scene file {str(p)!r} cannot be read: {err}") from None
+        except tomllib.TOMLDecodeError as err:
+            raise InputError(f"scene file {str(p)!r} is not valid TOML: {err}") from None
+        return scene_from_dict(doc.get("scene", doc), source=str(p))
     return scene_by_name(str(path_or_name))

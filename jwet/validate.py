@@ -14,6 +14,16 @@ import warnings
 import numpy as np
 
 
+#: (field, lo, hi, lo open, hi open, unit) of :class:`jwet.params.GrainMaterial`. ν up to
+#: 0.5 (the paper's quasi-incompressible grains; E* and G* stay finite there); Cundall
+#: damping α in [0, 1); friction μ ≥ 0.
+MATERIAL_RANGES = (("shear_modulus", 0.0, None, True, False, "Pa"),
+                   ("poisson_ratio", 0.0, 0.5, False, False, ""),
+                   ("friction", 0.0, None, False, False, ""),
+                   ("density", 0.0, None, True, False, "kg/m^3"),
+                   ("local_damping", 0.0, 1.0, False, True, ""))
+
+
 class InputError(ValueError):
     """A user-facing value outside what jwet accepts. The message is one line."""
 
@@ -23,12 +33,28 @@ class OutsideCheckedRangeWarning(UserWarning):
 
 
 def _is_traced(value) -> bool:
-    try:
-        import jax
+    import sys
 
-        return isinstance(value, jax.core.Tracer)
-    except Exception:  # pragma: no cover - jax always importable in jwet
+    jax = sys.modules.get("jax")        # no tracer exists before JAX is imported: do not import it
+    if jax is None:
         return False
+    try:
+        return isinstance(value, jax.core.Tracer)
+    except Exception:  # pragma: no cover
+        return False
+
+
+def is_checkable(value) -> bool:
+    """True when ``value`` is concrete data a constructor should check: a Python or numpy
+    number, a string or bool (refused by the checks), a numpy array or a concrete JAX
+    array. False for tracers and for the placeholder objects JAX's pytree machinery
+    passes to constructors (``None``, ``object()``)."""
+    import sys
+
+    if isinstance(value, (bool, int, float, str, np.ndarray, np.number)):
+        return True
+    jax = sys.modules.get("jax")
+    return jax is not None and isinstance(value, jax.Array) and not _is_traced(value)
 
 
 def _concrete(value):

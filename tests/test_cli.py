@@ -1,5 +1,7 @@
 """The `jwet` command: a packing written to HDF5 and PNG, read back, and clear errors."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -33,7 +35,7 @@ def test_scene_from_toml(tmp_path):
 def test_bad_input_is_a_clear_error(capsys):
     assert main(["pack", "--phi0", "0.95", "--scene", "tiny"]) == 2
     assert "phi0" in capsys.readouterr().err
-    assert main(["pack", "--phi0", "0.7", "--scene", "nowhere"]) == 2
+    assert main(["pack", "--phi0", "0.7", "--scene", "nowhere", "--out", "/nonexistent_dir_jwet/p.h5"]) == 2
     assert "unknown scene" in capsys.readouterr().err
 
 
@@ -67,8 +69,14 @@ def test_run_writes_records_figures_and_a_regime(tmp_path, capsys, tiny_packings
         assert f.attrs["kind"] == "simulation"
         assert f["steps/inlet_pressure"].shape == (3,)
         assert f["snapshots/positions"].shape[1:] == (tiny_packings[0.84].n_grains, 2)
-    assert main(["run", "--restart", str(out / "checkpoint.h5"), "--max-steps", "4", "--out", str(out), "-q"]) == 0
+    # a restart writes a new folder beside its checkpoint, never over the run it continues
+    assert main(["run", "--restart", str(out / "checkpoint.h5"), "--max-steps", "4", "-q"]) == 0
     assert "after 4 coupling steps" in capsys.readouterr().out
+    with h5py.File(out / "run.h5") as f:
+        assert f["steps/inlet_pressure"].shape == (3,)
+    with h5py.File(out / "restart_step3" / "run.h5") as f:
+        assert f["steps/inlet_pressure"].shape == (1,)
+        assert json.loads(f.attrs["continues"])["run"] == str((out / "run.h5").resolve())
 
 
 def test_run_bad_angle_is_a_clear_error(capsys):

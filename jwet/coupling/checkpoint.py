@@ -28,12 +28,19 @@ from jwet.network.triangulate import Topology
 _SCALARS = ("step", "cavity_fill_volume", "excess_volume", "retriangulations", "relax_steps", "pushed_invasions")
 
 
+def _leaf_names(tree) -> list[tuple[str, object]]:
+    """(name, leaf) of each pytree leaf, named by its path (``position``, ``neighbors.idx``)."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return [(jax.tree_util.keystr(path).lstrip(".").replace("/", "|"), leaf) for path, leaf in flat]
+
+
 def state_arrays(c: sim.Coupled) -> dict:
-    """The run's state as {name: numpy array} (module docstring)."""
+    """The run's state as {name: numpy array} (module docstring). The grain state's leaves
+    are named by their pytree path (``grain/position``, ``grain/neighbors.idx``), so that a
+    reordered or renamed field is a missing name on restore, never a silent swap."""
     out = {}
-    leaves = jax.tree.leaves(c.grain_state)
-    for i, leaf in enumerate(leaves):
-        out[f"grain/{i:03d}"] = np.asarray(leaf)
+    for name, leaf in _leaf_names(c.grain_state):
+        out[f"grain/{name}"] = np.asarray(leaf)
     for name, obj in (("flow", c.flow), ("topology", c.topology), ("tables", c.tables)):
         for f in dataclasses.fields(obj):
             out[f"{name}/{f.name}"] = np.asarray(getattr(obj, f.name))
@@ -44,36 +51,79 @@ def state_arrays(c: sim.Coupled) -> dict:
     return out
 
 
+def _refuse(source, text):
+    from jwet.validate import InputError
+
+    raise InputError(f"{source}: {text}")
+
+
+def _take(arrays: dict, name: str, like, source: str, check_shape: bool = True):
+    """arrays[name] as a JAX array, refused (one line) when missing or of another shape/dtype kind."""
+    if name not in arrays:
+        _refuse(source, f"lacks the state array {name!r} (written by another jwet version?)")
+    a = arrays[name]
+    like = np.asarray(like)
+    if check_shape and a.shape != like.shape:
+        _refuse(source, f"state array {name!r} has shape {a.shape}, this run needs {like.shape} "
+                        "(a state of another scene, packing or option set?)")
+    if a.dtype.kind != like.dtype.kind:
+        _refuse(source, f"state array {name!r} is {a.dtype}, this run needs {like.dtype}")
+    return jnp.asarray(a)
+
+
 def restore_state(arrays: dict, packing, fluid: fi.FluidProperties, material=None,
-                  options: sim.CouplingOptions = sim.CouplingOptions()) -> sim.Coupled:
-    """Rebuild a :class:`Coupled` from :func:`state_arrays` and the run's inputs."""
+                  options: sim.CouplingOptions = sim.CouplingOptions(), *, source: str = "checkpoint",
+                  legacy: bool = False) -> sim.Coupled:
+    """Rebuild a :class:`Coupled` from :func:`state_arrays` and the run's inputs.
+
+    Every array is checked against the shape and kind this run needs; a mismatch raises
+    :class:`jwet.validate.InputError` naming the array. ``legacy``: the grain leaves are
+    stored by position (``grain/000``…, schema 1) and are mapped through this version's
+    leaf order (:func:`jwet.io.upgrade_checkpoint`)."""
     c = sim.init_coupled(packing, fluid, material, options)
-    n_leaves = len(jax.tree.leaves(c.grain_state))
-    saved = [arrays[f"grain/{i:03d}"] for i in range(n_leaves)]
-    if f"grain/{n_leaves:03d}" in arrays:
-        raise ValueError("checkpoint grain state does not match this jwet version (leaf count)")
-    # neighbour list at the saved capacity (the row count of idx fixes the compiled shapes)
     template = c.grain_state
-    idx_pos = [i for i, leaf in enumerate(jax.tree.leaves(template)) if leaf is template.neighbors.idx][0]
-    cap = saved[idx_pos].shape[1]
+    names = _leaf_names(template)
+    if legacy:
+        n_saved = len([k for k in arrays if k.startswith("grain/")])
+        if n_saved != len(names):
+            _refuse(source, f"holds {n_saved} grain state leaves, this jwet has {len(names)}: cannot map them")
+        arrays = dict(arrays)
+        for i, (name, _) in enumerate(names):
+            arrays[f"grain/{name}"] = arrays.pop(f"grain/{i:03d}")
+    extra = {k for k in arrays if k.startswith("grain/")} - {f"grain/{n}" for n, _ in names}
+    if extra:
+        _refuse(source, f"holds grain state arrays this jwet does not know: {sorted(extra)}")
+    # neighbour list at the saved capacity (the row count of idx fixes the compiled shapes)
+    idx_name = [n for n, leaf in names if leaf is template.neighbors.idx][0]
+    saved_idx = _take(arrays, f"grain/{idx_name}", template.neighbors.idx, source, check_shape=False)
+    if saved_idx.ndim != 2 or saved_idx.shape[0] != template.neighbors.idx.shape[0]:
+        _refuse(source, f"neighbour list has shape {saved_idx.shape}, this run needs "
+                        f"({template.neighbors.idx.shape[0]}, capacity)")
+    cap = saved_idx.shape[1]
     pos = jnp.asarray(template.position)
     if template.neighbors.idx.shape[1] != cap:
-        extra = cap - template.neighbors.idx.shape[1]
-        nbrs = nb.allocate(c.dem.neighbor_fn, pos, c.dem.neighbor, extra_capacity=extra)
+        extra_cap = cap - template.neighbors.idx.shape[1]
+        nbrs = nb.allocate(c.dem.neighbor_fn, pos, c.dem.neighbor, extra_capacity=extra_cap)
         template = dyn.init_state(c.dem, pos, c.grains, c.material, neighbors=nbrs)
+        names = _leaf_names(template)
     treedef = jax.tree.structure(template)
-    c.grain_state = jax.tree.unflatten(treedef, [jnp.asarray(a) for a in saved])
-    c.flow = fi.FlowState(**{f.name: jnp.asarray(arrays[f"flow/{f.name}"]) for f in dataclasses.fields(fi.FlowState)})
-    c.topology = Topology(**{f.name: jnp.asarray(arrays[f"topology/{f.name}"]) for f in dataclasses.fields(Topology)})
-    c.tables = fi.PoreTables(**{f.name: jnp.asarray(arrays[f"tables/{f.name}"])
-                                for f in dataclasses.fields(fi.PoreTables)})
+    c.grain_state = jax.tree.unflatten(treedef, [_take(arrays, f"grain/{n}", leaf, source) for n, leaf in names])
+    fresh = {"flow": c.flow, "topology": c.topology, "tables": c.tables}
+    c.flow = fi.FlowState(**{f.name: _take(arrays, f"flow/{f.name}", getattr(fresh["flow"], f.name), source,
+                                           check_shape=False) for f in dataclasses.fields(fi.FlowState)})
+    c.topology = Topology(**{f.name: _take(arrays, f"topology/{f.name}", getattr(fresh["topology"], f.name), source,
+                                           check_shape=False) for f in dataclasses.fields(Topology)})
+    c.tables = fi.PoreTables(**{f.name: _take(arrays, f"tables/{f.name}", getattr(fresh["tables"], f.name), source,
+                                              check_shape=False) for f in dataclasses.fields(fi.PoreTables)})
     positions = np.asarray(c.grain_state.position)
     radii = np.asarray(c.grains.radius)
     c.geometry = network_geometry(c.topology, positions, radii, c.spec)
     c.net = flow_network(c.topology, c.geometry, positions, radii, c.spec)
-    c.pore_pressure = jnp.asarray(arrays["pore_pressure"])
-    c.initial_positions = np.asarray(arrays["initial_positions"])
+    c.pore_pressure = _take(arrays, "pore_pressure", c.pore_pressure, source, check_shape=False)
+    c.initial_positions = np.asarray(_take(arrays, "initial_positions", c.initial_positions, source))
     for k in _SCALARS:
+        if f"scalar/{k}" not in arrays:
+            _refuse(source, f"lacks the state array 'scalar/{k}'")
         v = arrays[f"scalar/{k}"]
         setattr(c, k, type(getattr(c, k))(v))
     return c

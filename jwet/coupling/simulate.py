@@ -64,6 +64,7 @@ from jwet.network import needs_retriangulation, network_geometry, network_spec, 
 from jwet.network.remap import remap_invaded_fraction, transfer_plan
 from jwet.network.spec import ERR_INVERTED
 from jwet.params import GrainMaterial
+from jwet.status import RunStatus, settle
 
 
 class SimulationError(RuntimeError):
@@ -104,6 +105,11 @@ class CouplingOptions:
             raise ValueError("invasions_per_step must be >= 1")
         if self.max_relax_steps < 0 or self.relax_chunk < 1:
             raise ValueError("max_relax_steps must be >= 0 and relax_chunk >= 1")
+        if self.max_coupling_steps < 1:
+            from jwet.validate import InputError
+
+            raise InputError(f"max_coupling_steps = {self.max_coupling_steps} must be >= 1 (a run of no step "
+                             "has nothing to record)")
 
 
 @dataclass
@@ -154,7 +160,10 @@ class SimulationResult:
     ``pressure_grains`` (means over the grains of τ_max and P = tr σ) [Pa], ``contact_number`` Z, ``positions`` (M, N, 2),
     ``pore_states`` (M, P) and ``pore_triangles`` (M, P, 3, 2) occupancy snapshots (the
     topology may change between them; the capacities do not).
-    Flow series of all steps: ``flow_time``, ``flow_inlet_pressure``; events ``event_*``.
+    Flow series of all steps: ``flow_time``, ``flow_inlet_pressure``; events ``event_time``,
+    ``event_kind``, ``event_pore`` (pore index in the network of that step), ``event_pressure``
+    (P_inj at the event) [Pa]. ``status``: a :class:`jwet.status.RunStatus`; ``reason``: one
+    line on why the run ended (which layer failed, and how, for FAILED).
     """
 
     time: np.ndarray
@@ -180,9 +189,12 @@ class SimulationResult:
     flow_inlet_pressure: np.ndarray
     event_time: np.ndarray
     event_kind: np.ndarray
-    status: str
+    status: RunStatus
     wall_time: float
     final: Coupled
+    event_pore: np.ndarray = None
+    event_pressure: np.ndarray = None
+    reason: str = ""
 
 
 # --------------------------------------------------------------------------------------
@@ -664,35 +676,45 @@ def _move_network(c: Coupled, pos, geom_here, force: bool) -> None:
 
 def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None = None,
              options: CouplingOptions = CouplingOptions(), *, progress=None, state: Coupled | None = None,
-             checkpoint=None, stop=None) -> SimulationResult:
+             checkpoint=None, stop=None, throw: bool = True) -> SimulationResult:
     """Run the coupled model to breakthrough (host loop; module docstring).
 
     ``progress(c)`` is called after every coupling step; ``checkpoint(c)`` too (the caller
     decides when to write one, :func:`jwet.io.save_checkpoint`). ``state`` continues a run.
     ``stop()``, checked between coupling steps, ends the run early when it returns True: the
-    result then holds every completed step and its ``status`` is "stopped" (``jwet run``
-    asks for it on SIGINT or SIGTERM, so that a long run stopped by hand still writes its
-    record, figures and checkpoint).
-    Raises :class:`SimulationError` when the flow or the grains fail.
+    result then holds every completed step and its ``status`` is ``RunStatus.STOPPED``
+    (``jwet run`` asks for it on SIGINT or SIGTERM, so that a long run stopped by hand still
+    writes its record, figures and checkpoint).
+    When the flow or the grains fail: ``throw=True`` raises :class:`SimulationError`;
+    ``throw=False`` returns the record of the steps done with ``status`` FAILED and the
+    ``reason`` (what ``jwet run`` does, so that a failed run still writes its record).
     """
     c = init_coupled(packing, fluid, material, options) if state is None else state
     rec = _Recorder(c, options.measure_every)
     t0 = _time.perf_counter()
     while c.step < options.max_coupling_steps:
         if stop is not None and stop():
-            rec.status = "stopped"
+            rec.finish(RunStatus.STOPPED, f"stopped from outside after {c.step} coupling steps")
             break
-        c, flow_record, _ = coupled_step(c, options)
+        try:
+            c, flow_record, _ = coupled_step(c, options)
+        except SimulationError as err:
+            if throw:
+                raise
+            rec.finish(RunStatus.FAILED, str(err))
+            break
         rec.recorded_flow(flow_record)
         rec.recorded_step()
         if progress is not None:
             progress(c)
         if checkpoint is not None:
             checkpoint(c)
-        if rec.status == "breakthrough":
+        if rec.status is RunStatus.BREAKTHROUGH:
             break
-        if rec.status != "running":
-            raise SimulationError(f"two-phase flow {rec.status} at coupling step {c.step}")
+        if rec.status is not RunStatus.RUNNING:
+            if throw:
+                raise SimulationError(f"two-phase flow failed at coupling step {c.step}: {rec.reason}")
+            break
     return rec.result(_time.perf_counter() - t0)
 
 
@@ -784,7 +806,8 @@ def _batched_flow_chunk(n_steps: int, options: fi.FlowOptions, event_capacity: i
 
 
 def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial | None = None,
-                   options: CouplingOptions = CouplingOptions(), *, progress=None) -> list[SimulationResult]:
+                   options: CouplingOptions = CouplingOptions(), *, progress=None,
+                   throw: bool = False) -> list[SimulationResult]:
     """Several members in one batched run: a stacked :class:`FluidProperties` (e.g. a θ sweep)
     on one ``packing``, or one packing per member (a sequence: e.g. a θ × φ0 sweep, padded
     to one size by :func:`init_padded`).
@@ -795,7 +818,8 @@ def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial 
     and the capillary tables (``lax.map``, see :mod:`jwet.flow.driver`) run member by
     member. A member that stops (breakthrough, or a failure of its flow, its grains or its
     network: its ``status`` says which) keeps its state and reports; the others go on.
-    Returns one :class:`SimulationResult` per member.
+    Returns one :class:`SimulationResult` per member. ``throw=True`` raises
+    :class:`SimulationError` at the first member that fails instead (default: report).
     """
     from jwet.grains.batch import batch_relax
 
@@ -811,7 +835,8 @@ def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial 
     capacity = None
     t0 = _time.perf_counter()
     while True:
-        live = [i for i, r in enumerate(runs) if r.status == "running" and r.c.step < options.max_coupling_steps]
+        live = [i for i, r in enumerate(runs)
+                if r.status is RunStatus.RUNNING and r.c.step < options.max_coupling_steps]
         if not live:
             break
         cs = [runs[i].c for i in live]
@@ -845,9 +870,13 @@ def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial 
                 try:
                     _after_relax(c, g, res, options)
                 except (SimulationError, ValueError) as err:   # this member stops and reports
-                    runs[i].status = f"failed: {err}"
+                    if throw:
+                        raise SimulationError(f"batch member {i}: {err}") from err
+                    runs[i].finish(RunStatus.FAILED, str(err))
         for i in live:
             runs[i].recorded_step()
+            if throw and runs[i].status is RunStatus.FAILED:
+                raise SimulationError(f"batch member {i}: {runs[i].reason}")
             if progress is not None:
                 progress(runs[i].c)
     wall = _time.perf_counter() - t0
@@ -860,10 +889,11 @@ class _Recorder:
     def __init__(self, c: Coupled, measure_every: int = 5):
         self.c = c
         self.measure_every = measure_every
-        self.status = "running"
+        self.status = RunStatus.RUNNING
+        self.reason = ""
         self.rows = {k: [] for k in ("time", "inlet_pressure", "n_invaded", "relax_steps", "unbalanced_ratio",
                                      "max_displacement", "volume_error")}
-        self.flow_t, self.flow_p, self.ev_t, self.ev_k = [], [], [], []
+        self.flow_t, self.flow_p, self.ev_t, self.ev_k, self.ev_p, self.ev_pr = [], [], [], [], [], []
         self.meas = {k: [] for k in ("measure_step", "measure_time", "phi_outside", "phi_invaded", "cavity_radius",
                                      "cavity_area", "tau_max", "pressure_grains", "contact_number", "positions")}
         self.pore_states, self.pore_triangles = [], []
@@ -887,6 +917,8 @@ class _Recorder:
         self.flow_p.append(np.asarray(rec.inlet_pressure)[:n])
         self.ev_t.append(np.asarray(rec.event_time)[:e])
         self.ev_k.append(np.asarray(rec.event_kind)[:e])
+        self.ev_p.append(np.asarray(rec.event_pore)[:e])
+        self.ev_pr.append(np.asarray(rec.event_pressure)[:e])
 
     def recorded_step(self):
         c = self.c
@@ -900,20 +932,28 @@ class _Recorder:
         self.rows["volume_error"].append(float(c.flow.volume_error()))
         fstat = int(c.flow.status)
         if fstat == fi.BREAKTHROUGH:
-            self.status = "breakthrough"
+            self.finish(RunStatus.BREAKTHROUGH, f"breakthrough at coupling step {c.step}")
         elif fstat == fi.FAILED:
-            self.status = f"failed: {fi.describe_error(int(c.flow.error))}"
+            self.finish(RunStatus.FAILED, f"two-phase flow failed at coupling step {c.step}: "
+                                          f"{fi.describe_error(int(c.flow.error))}")
         elif c.step % self.measure_every == 0:
             self.measure()
 
+    def finish(self, status: RunStatus, reason: str) -> None:
+        """End the run with ``status`` (a finished status never goes back: the first wins)."""
+        if self.status is RunStatus.RUNNING:
+            self.status, self.reason = settle(self.status, status), reason
+
     def result(self, wall) -> SimulationResult:
-        self.measure()
-        if self.status == "running":
-            self.status = "coupling-step cap reached"
+        if not self.meas["measure_step"] or self.meas["measure_step"][-1] != self.c.step:
+            self.measure()           # the final state, once (it may have been measured as step k)
+        if self.status is RunStatus.RUNNING:
+            self.finish(RunStatus.STEP_CAP, f"the cap of {self.c.step} coupling steps was reached")
         cat = lambda v: np.concatenate(v) if v else np.zeros(0)  # noqa: E731
         return SimulationResult(**{k: np.asarray(v) for k, v in self.rows.items()},
                                 **{k: np.asarray(v) for k, v in self.meas.items()},
                                 pore_states=np.asarray(self.pore_states), pore_triangles=np.asarray(self.pore_triangles),
                                 flow_time=cat(self.flow_t), flow_inlet_pressure=cat(self.flow_p),
                                 event_time=cat(self.ev_t), event_kind=cat(self.ev_k), status=self.status,
+                                event_pore=cat(self.ev_p), event_pressure=cat(self.ev_pr), reason=self.reason,
                                 wall_time=wall, final=self.c)
