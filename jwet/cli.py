@@ -315,7 +315,7 @@ def _check_run_args(args) -> dict:
         a = {**_RUN_DEFAULTS, **given}
         check_range("--theta", a["theta"], 0.0, 180.0, lo_open=True, hi_open=True, unit="deg",
                     source="the command line")
-        check_range("--ca", a["ca"], 0.0, None, lo_open=True, source="the command line; Ca* = 0 is Q = 0, which cannot invade")
+        check_range("--ca", a["ca"], 0.0, None, lo_open=True, source="the command line; Ca* <= 0 is an injection rate Q <= 0, which cannot invade")
         check_int("--seed", a["seed"], 0, None, source="the command line")
         check_int("--invasions-per-step", a["invasions_per_step"], 1, None, source="the command line")
         if args.packing:

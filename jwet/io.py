@@ -196,12 +196,12 @@ def _grains_from(f, what: str, source: str):
         raise InputError(f"{what}: {pos.shape[0]} grain centres but radius has shape {rad.shape}")
     if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(rad)) and np.all(rad > 0)):
         raise InputError(f"{what}: grain positions or radii are not finite and positive")
-    scene = scene_from_dict(_json_attr(f, "scene", what), source=f"{source} {what}")
+    scene = scene_from_dict(_json_attr(f, "scene", what), source=what)
     try:
         phi0, seed = float(f.attrs["phi0"]), int(f.attrs["seed"])
     except KeyError as err:
         raise InputError(f"{what} lacks the attribute {err}") from None
-    check_phi0(phi0, source=f"{source} {what}")
+    check_phi0(phi0, source=what)
     r = np.linalg.norm(pos, axis=1)
     if np.any(r > scene.outer_radius) or np.any(r < scene.inner_radius):   # a centre outside the annulus
         raise InputError(f"{what}: grains lie outside its scene {scene.name!r} "

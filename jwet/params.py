@@ -18,7 +18,31 @@ import jax.numpy as jnp
 from jwet.validate import MATERIAL_RANGES, check_range, is_checkable
 
 
-@jax.tree_util.register_dataclass
+def _register_checked(cls):
+    """Register a frozen dataclass as a pytree whose leaves are all its fields, keyed by
+    name. JAX rebuilds it without calling ``__init__`` (so without ``__post_init__``'s
+    checks): a rebuilt instance may hold tracers, placeholders or cotangents (the gradient of
+    a loss with respect to a material is a GrainMaterial of any signs); only instances built
+    by hand are checked."""
+    names = tuple(f.name for f in dataclasses.fields(cls))
+
+    def flatten_with_keys(x):
+        return [(jax.tree_util.GetAttrKey(n), getattr(x, n)) for n in names], None
+
+    def flatten(x):
+        return [getattr(x, n) for n in names], None
+
+    def unflatten(_, leaves):
+        obj = object.__new__(cls)
+        for n, v in zip(names, leaves):
+            object.__setattr__(obj, n, v)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+    return cls
+
+
+@_register_checked
 @dataclass(frozen=True)
 class GrainMaterial:
     """Grain material and contact-law parameters (SI units). Paper values by default.

@@ -169,7 +169,12 @@ def scene_from_dict(table: dict, source: str | None = None) -> Scene:
     if base is not None and not isinstance(base, str):
         raise InputError(f"scene key base = {base!r}{_at(source)}: expected a scene name")
     start = scene_by_name(base) if base else Scene()
-    return start.replace(**table)
+    try:
+        return start.replace(**table)
+    except InputError as err:
+        if not source:
+            raise
+        raise InputError(f"{err} (in {source})") from None
 
 
 def _at(source):

@@ -205,8 +205,10 @@ def test_cli_refuses_with_one_line(case, files, tmp_path, monkeypatch, capsys):
     argv, needle = CLI_CASES[case]
     monkeypatch.chdir(tmp_path)
     before = _listing(files["dir"])
-    _refused(_argv(argv, files), needle, capsys, tmp_path)
+    line = _refused(_argv(argv, files), needle, capsys, tmp_path)
     assert _listing(files["dir"]) == before
+    with capsys.disabled():
+        print(f"\nCASE | {case} | {line.replace(str(files['dir']), '<dir>')}")
 
 
 def test_refusal_comes_before_the_heavy_imports():
@@ -563,3 +565,25 @@ def test_vtk_export_of_a_run(reference, capsys):
     assert int(g.get("NumberOfPoints")) == n == int(g.get("NumberOfVerts"))
     p = ET.parse(reference / "vtk" / sets[1].get("file")).getroot().find(".//Piece")
     assert int(p.get("NumberOfPoints")) == 3 * int(p.get("NumberOfPolys")) > 0
+
+
+@pytest.mark.slow
+def test_sigint_to_a_real_run_process(packing_file, tmp_path):
+    """The command as a user runs it: SIGINT once the run has started (during the first
+    step's compilation) stops it after that step: exit 3, run.h5 with status STOPPED and at
+    least one step, and no temporary file left."""
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "jwet.cli", "run", "--packing", str(packing_file), "--max-steps",
+                          "50", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    for line in p.stdout:
+        if line.startswith("jwet run: scene"):
+            break
+    time.sleep(2.0)
+    p.send_signal(signal.SIGINT)
+    rest, err = p.communicate(timeout=1200)
+    assert p.returncode == ExitCode.STOPPED, err
+    assert "stopping after this coupling step" in err
+    with h5py.File(out / "run.h5") as f:
+        assert f.attrs["status"] == RunStatus.STOPPED and 1 <= f["steps/time"].shape[0] < 50
+    assert not list(out.glob(".*.tmp-*"))
