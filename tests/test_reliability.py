@@ -569,9 +569,10 @@ def test_vtk_export_of_a_run(reference, capsys):
 
 @pytest.mark.slow
 def test_sigint_to_a_real_run_process(packing_file, tmp_path):
-    """The command as a user runs it: SIGINT once the run has started (during the first
-    step's compilation) stops it after that step: exit 3, run.h5 with status STOPPED and at
-    least one step, and no temporary file left."""
+    """The command as a user runs it: SIGINT once the run has started (its set-up or first
+    step, depending on the machine's speed) stops it at the next step boundary: exit 3,
+    run.h5 with status STOPPED and the completed steps (0 is a valid record: on a loaded
+    machine the signal came during the set-up of the coupled state), no temporary file."""
     out = tmp_path / "run"
     p = subprocess.Popen([sys.executable, "-m", "jwet.cli", "run", "--packing", str(packing_file), "--max-steps",
                           "50", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -585,5 +586,5 @@ def test_sigint_to_a_real_run_process(packing_file, tmp_path):
     assert p.returncode == ExitCode.STOPPED, err
     assert "stopping after this coupling step" in err
     with h5py.File(out / "run.h5") as f:
-        assert f.attrs["status"] == RunStatus.STOPPED and 1 <= f["steps/time"].shape[0] < 50
+        assert f.attrs["status"] == RunStatus.STOPPED and 0 <= f["steps/time"].shape[0] < 50
     assert not list(out.glob(".*.tmp-*"))

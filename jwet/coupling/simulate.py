@@ -698,10 +698,11 @@ def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None 
             break
         try:
             c, flow_record, _ = coupled_step(c, options)
-        except SimulationError as err:
+        except (SimulationError, ValueError) as err:     # as simulate_batch: a failing layer reports
             if throw:
                 raise
-            rec.finish(RunStatus.FAILED, str(err))
+            rec.finish(RunStatus.FAILED, f"{type(err).__name__}: {err}" if not isinstance(err, SimulationError)
+                       else str(err))
             break
         rec.recorded_flow(flow_record)
         rec.recorded_step()
