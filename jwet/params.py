@@ -15,8 +15,34 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from jwet.validate import MATERIAL_RANGES, check_range, is_checkable
 
-@jax.tree_util.register_dataclass
+
+def _register_checked(cls):
+    """Register a frozen dataclass as a pytree whose leaves are all its fields, keyed by
+    name. JAX rebuilds it without calling ``__init__`` (so without ``__post_init__``'s
+    checks): a rebuilt instance may hold tracers, placeholders or cotangents (the gradient of
+    a loss with respect to a material is a GrainMaterial of any signs); only instances built
+    by hand are checked."""
+    names = tuple(f.name for f in dataclasses.fields(cls))
+
+    def flatten_with_keys(x):
+        return [(jax.tree_util.GetAttrKey(n), getattr(x, n)) for n in names], None
+
+    def flatten(x):
+        return [getattr(x, n) for n in names], None
+
+    def unflatten(_, leaves):
+        obj = object.__new__(cls)
+        for n, v in zip(names, leaves):
+            object.__setattr__(obj, n, v)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+    return cls
+
+
+@_register_checked
 @dataclass(frozen=True)
 class GrainMaterial:
     """Grain material and contact-law parameters (SI units). Paper values by default.
@@ -35,6 +61,15 @@ class GrainMaterial:
     friction: jax.Array | float = 0.3
     density: jax.Array | float = 1040.0
     local_damping: jax.Array | float = 0.7
+
+    def __post_init__(self):
+        # concrete values only: JAX rebuilds this pytree with tracers or placeholders inside
+        # jit/vmap, where the values were checked when they entered
+        where = "GrainMaterial"
+        for name, lo, hi, lo_open, hi_open, unit in MATERIAL_RANGES:
+            value = getattr(self, name)
+            if is_checkable(value):
+                check_range(name, value, lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit, source=where)
 
     def replace(self, **changes) -> "GrainMaterial":
         return dataclasses.replace(self, **changes)
@@ -58,6 +93,9 @@ class GrainMaterial:
     def effective_shear_modulus(self):
         """G* = G / (2(2 − ν)), the Mindlin modulus of a pair of like grains."""
         return self.shear_modulus / (2.0 * (2.0 - self.poisson_ratio))
+
+
+_MATERIAL_RANGES = MATERIAL_RANGES
 
 
 def stack(params_list):
