@@ -496,7 +496,7 @@ def _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles):
         solver = dataclasses.replace(solver, max_iter=4 * (2 * p + 2))
     aggregates = None
     n_side = coarse_grid_for(p) if options.coarse_grid < 0 else options.coarse_grid
-    if n_side > 0:
+    if n_side > 0 and solver.resolved_method() == "cg":
         aggregates = _circuit_aggregates(net, n_side)
         solver = dataclasses.replace(solver, n_coarse=n_side ** 2)
     sol = ps.solve_pressure(conns_all, g_all, ps.CircuitSpec(2 * p), throat_mask=m_all, node_mask=node_mask,
@@ -565,7 +565,8 @@ def _evaluate(net, laws, fluid, st, dt, options, roles) -> _Eval:
     it, (pinned, _, pres, q, v_new, serr) = jax.lax.while_loop(cond, body, (jnp.int32(1), once(st.pinned)))
     v_new = jnp.where(is_front, v_new, st.front_volume)
     err = (jnp.where((serr & ps.ERR_INLET_DISCONNECTED) != 0, ERR_SINGULAR, 0)
-           | jnp.where((serr & (ps.ERR_NOT_CONVERGED | ps.ERR_NONFINITE | ps.ERR_DEGREE)) != 0, ERR_SOLVE, 0))
+           | jnp.where((serr & (ps.ERR_NOT_CONVERGED | ps.ERR_NONFINITE | ps.ERR_DEGREE | ps.ERR_FACTOR)) != 0,
+                       ERR_SOLVE, 0))
     return _Eval(v_new, pres, q, pinned, err.astype(jnp.int32), it)
 
 

@@ -50,6 +50,7 @@ import jax
 import jax.numpy as jnp
 
 from jwet.errors import describe_bits
+from jwet.flow import direct as _direct
 from jwet.flow.trapping import connected_components
 
 # Error bits of PressureSolution.error (int32 bit field; 0 is healthy).
@@ -59,6 +60,7 @@ ERR_NONFINITE = 4            #: a non-finite conductance, source, jump or result
 ERR_DROPPED_SOURCE = 8       #: a nonzero source on a node outside the solve was ignored
 ERR_BAD_CONDUCTANCE = 16     #: a negative conductance on an active lane (the lane was dropped)
 ERR_DEGREE = 32              #: a solved node (not the inlet) has more than ``max_degree`` throats
+ERR_FACTOR = 64              #: the direct solve's residual check failed (factorisation inaccurate)
 
 ERROR_NAMES = {
     ERR_INLET_DISCONNECTED: "inlet not connected to the outlet (singular system)",
@@ -67,6 +69,7 @@ ERROR_NAMES = {
     ERR_DROPPED_SOURCE: "nonzero source on a node outside the solve (ignored)",
     ERR_BAD_CONDUCTANCE: "negative conductance (lane dropped)",
     ERR_DEGREE: "a node has more throats than the solver's max_degree (result not valid)",
+    ERR_FACTOR: "the sparse direct factorisation failed its residual check (result not valid)",
 }
 
 
@@ -107,9 +110,13 @@ class CircuitSpec:
 
 @dataclass(frozen=True)
 class SolverOptions:
-    """Static options of the conjugate-gradient solve.
+    """Static options of the pressure solve.
 
     Attributes:
+      method: "direct" (sparse LU by KLU inside ``jit``, :mod:`jwet.flow.direct`), "cg"
+        (the preconditioned conjugate gradients below), or "auto" (default: direct on CPU,
+        CG on other backends, where no direct solver runs inside ``jit``). The options
+        below apply to CG only, except that both paths report the same error bits.
       rtol: stop when ‖r‖₂ ≤ rtol ‖b‖₂ (recursive residual; b the right-hand side).
       max_iter: iteration cap (None: the number of nodes, the exact-arithmetic bound).
       n_coarse: number of aggregates of the two-level preconditioner (0: Jacobi only).
@@ -124,6 +131,17 @@ class SolverOptions:
     max_iter: int | None = None
     n_coarse: int = 0
     max_degree: int = 0
+    method: str = "auto"
+
+    def __post_init__(self):
+        if self.method not in ("auto", "direct", "cg"):
+            raise ValueError(f"SolverOptions.method must be 'auto', 'direct' or 'cg', got {self.method!r}")
+
+    def resolved_method(self) -> str:
+        """'direct' or 'cg': what ``method`` means on the default backend."""
+        if self.method != "auto":
+            return self.method
+        return "direct" if jax.default_backend() == "cpu" else "cg"
 
 
 @jax.tree_util.register_dataclass
@@ -354,7 +372,8 @@ def solve_pressure(conns, conductance, spec: CircuitSpec, *, throat_mask=None, n
     dinv = jnp.where(free, 1.0 / jnp.where(free & (diag > 0), diag, 1.0), 1.0)
 
     ab = jnp.stack([a, b], axis=1)   # in-range ids (g = 0 on lanes that were not)
-    if options.max_degree > 0:
+    direct = options.resolved_method() == "direct"
+    if options.max_degree > 0 and not direct:
         # the table carries no gradient: the operator's derivative comes from the scatter
         # form below through custom_linear_solve (the same operator)
         apply_l, overflow = _gathered_laplacian(a, b, jax.lax.stop_gradient(g), jax.lax.stop_gradient(diag),
@@ -376,7 +395,7 @@ def solve_pressure(conns, conductance, spec: CircuitSpec, *, throat_mask=None, n
     bnorm = jnp.linalg.norm(rhs)
     tol_ref = jax.lax.stop_gradient(bnorm)
 
-    if aggregates is not None and options.n_coarse > 0:
+    if aggregates is not None and options.n_coarse > 0 and not direct:
         precond = _two_level(jax.lax.stop_gradient(dinv), jax.lax.stop_gradient(g), a, b, free,
                              jnp.asarray(aggregates), options.n_coarse)
     else:
@@ -393,7 +412,21 @@ def solve_pressure(conns, conductance, spec: CircuitSpec, *, throat_mask=None, n
         # The cotangent right-hand side has its own scale: tolerance relative to it.
         return _pcg(fast_matvec(mv), rr, precond, jax.lax.stop_gradient(jnp.linalg.norm(rr)), options.rtol, max_iter)
 
-    if initial_guess is None:
+    if direct:
+        # The matrix of ``matvec``: L on the solved nodes, the identity on the others.
+        g_sg = jax.lax.stop_gradient(g)
+        both = free[a] & free[b]
+        off = jnp.where(both, -g_sg, 0.0)
+        d_mat = jnp.where(free, jax.lax.stop_gradient(diag), 1.0)
+        rows, cols = jnp.concatenate([a, b]), jnp.concatenate([b, a])
+
+        def solve(mv, rr):  # noqa: F811 (the direct path's solve)
+            x = _direct.solve_sparse(rows, cols, jnp.concatenate([off, off]), d_mat, rr)
+            return x, (jnp.int32(0), jnp.bool_(True))
+
+        transpose_solve = solve   # the operator is symmetric
+
+    if initial_guess is None or direct:
         x0 = jnp.zeros(n, dtype)
     else:
         x0 = jax.lax.stop_gradient(jnp.where(free, jnp.asarray(initial_guess, dtype), 0.0))
@@ -406,13 +439,22 @@ def solve_pressure(conns, conductance, spec: CircuitSpec, *, throat_mask=None, n
     res_vec = rhs - matvec(x)
     residual = jnp.max(jnp.abs(jnp.where(free, res_vec, 0.0)))
     finite_out = jnp.all(jnp.isfinite(p)) & jnp.all(jnp.isfinite(q))
+    if direct:
+        # KLU pivots by magnitude, not by the SPD structure: check the result's residual
+        # against the size of the terms it balances (a few hundred ulps in practice).
+        scale = jnp.maximum(jnp.max(jnp.abs(jnp.where(free, rhs, 0.0))),
+                            jnp.max(jnp.abs(jnp.where(free, diag * x, 0.0))))
+        factor_bad = ~(residual <= 1e-9 * scale)
+    else:
+        factor_bad = jnp.bool_(False)
 
     err = (jnp.where(inlet_ok, 0, ERR_INLET_DISCONNECTED)
            | jnp.where(conv, 0, ERR_NOT_CONVERGED)
            | jnp.where(finite_in & finite_out, 0, ERR_NONFINITE)
            | jnp.where(dropped, ERR_DROPPED_SOURCE, 0)
            | jnp.where(jnp.any(bad_g), ERR_BAD_CONDUCTANCE, 0)
-           | jnp.where(overflow, ERR_DEGREE, 0)).astype(jnp.int32)
+           | jnp.where(overflow, ERR_DEGREE, 0)
+           | jnp.where(factor_bad & finite_in, ERR_FACTOR, 0)).astype(jnp.int32)
     return PressureSolution(pressure=p, throat_flux=q, solved=free, active_throats=active,
                             residual=jax.lax.stop_gradient(residual), rhs_norm=jax.lax.stop_gradient(bnorm),
                             iterations=iters, converged=conv, error=err)

@@ -46,11 +46,17 @@ def net_flux_out(sol, conns, n):
     return out
 
 
+METHODS = [pr.SolverOptions(method="direct"), pr.SolverOptions(method="cg"),
+           pr.SolverOptions(method="cg", max_degree=16)]
+
+
+@pytest.mark.parametrize("options", METHODS, ids=["direct", "cg", "cg-gathered"])
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_random_networks_match_spsolve(seed):
+def test_random_networks_match_spsolve(seed, options):
     # Random padded circuits with garbage on masked lanes, isolated pieces, sources on
     # some pores and jumps on some throats: pressures match spsolve to 1e-10 of max|p|,
-    # unsolved nodes are exactly the ones scipy finds cut off from the outlet.
+    # unsolved nodes are exactly the ones scipy finds cut off from the outlet. Every
+    # solver path (the KLU direct solve; CG with the scatter and the gathered operator).
     conns, g, mask = random_network(seed)
     rng = np.random.default_rng(100 + seed)
     n = SPEC_RANDOM.n_nodes
@@ -62,7 +68,8 @@ def test_random_networks_match_spsolve(seed):
     s_ref = src.copy()
     s_ref[P_RANDOM] += Q
     ref, free = reference_solve(conns, g, mask, P_RANDOM, s_ref, jumps=jumps)
-    sol = solve_random(conns, g, mask, sources=jnp.asarray(src), inlet_rate=Q, jumps=jnp.asarray(jumps))
+    sol = solve_random(conns, g, mask, sources=jnp.asarray(src), inlet_rate=Q, jumps=jnp.asarray(jumps),
+                       options=options)
     p = np.asarray(sol.pressure)
     np.testing.assert_array_equal(np.asarray(sol.solved), free)
     scale = np.abs(ref[free]).max()
@@ -85,7 +92,7 @@ def test_two_level_preconditioner_random():
     src = np.eye(n)[P_RANDOM] * Q
     ref, free = reference_solve(conns, g, mask, P_RANDOM, src)
     agg = jnp.arange(n) // 8
-    opt = pr.SolverOptions(n_coarse=10)  # aggregates 8 and 9 (ids 64…) are empty or partial
+    opt = pr.SolverOptions(method="cg", n_coarse=10)  # aggregates 8 and 9 (ids 64…) are empty or partial
     sol = solve_random(conns, g, mask, aggregates=agg, options=opt)
     assert int(sol.error) == int(solve_random(conns, g, mask).error)
     p = np.asarray(sol.pressure)
@@ -118,21 +125,21 @@ def test_gathered_laplacian_matches_the_scatter(seed):
     conns, g, mask = random_network(seed)
     rng = np.random.default_rng(7 + seed)
     jumps = jnp.asarray(np.where(rng.random(len(g)) < 0.3, rng.normal(0, 40.0, len(g)), 0.0))
-    ref = solve_random(conns, g, mask, jumps=jumps)
+    ref = solve_random(conns, g, mask, jumps=jumps, options=pr.SolverOptions(method="cg"))
     k = _max_row_degree(conns, g, mask, ref, P_RANDOM)
-    fast = solve_random(conns, g, mask, jumps=jumps, options=pr.SolverOptions(max_degree=k))
+    fast = solve_random(conns, g, mask, jumps=jumps, options=pr.SolverOptions(method="cg", max_degree=k))
     assert int(fast.error) == int(ref.error)
     scale = np.abs(np.asarray(ref.pressure)).max()
     assert np.abs(np.asarray(fast.pressure) - np.asarray(ref.pressure)).max() <= 1e-12 * scale
     assert float(fast.residual) <= 1e-10 * Q
-    short = solve_random(conns, g, mask, jumps=jumps, options=pr.SolverOptions(max_degree=k - 1))
+    short = solve_random(conns, g, mask, jumps=jumps, options=pr.SolverOptions(method="cg", max_degree=k - 1))
     assert int(short.error) & pr.ERR_DEGREE
 
     def pin(gg, options):
         return solve_random(conns, gg, mask, jumps=jumps, options=options).pressure[P_RANDOM]
 
-    g_fast = np.asarray(jax.grad(lambda gg: pin(gg, pr.SolverOptions(max_degree=k)))(jnp.asarray(g)))
-    g_ref = np.asarray(jax.grad(lambda gg: pin(gg, pr.SolverOptions()))(jnp.asarray(g)))
+    g_fast = np.asarray(jax.grad(lambda gg: pin(gg, pr.SolverOptions(method="cg", max_degree=k)))(jnp.asarray(g)))
+    g_ref = np.asarray(jax.grad(lambda gg: pin(gg, pr.SolverOptions(method="cg")))(jnp.asarray(g)))
     assert np.all(np.isfinite(g_fast))
     assert np.abs(g_fast - g_ref).max() <= 1e-9 * np.abs(g_ref).max()
 
@@ -157,7 +164,7 @@ def test_tiny_network_matches_spsolve_and_conserves(tiny_net):
     src[cs.inlet_node] = Q
     ref, free = reference_solve(conns, g, mask, cs.n_pores, src, node_mask=node_mask)
     sol = pr.solve_pressure(topo.throat_conns, jnp.asarray(g), cs, throat_mask=topo.throat_mask,
-                            node_mask=jnp.asarray(node_mask), inlet_rate=Q)
+                            node_mask=jnp.asarray(node_mask), inlet_rate=Q, options=pr.SolverOptions(method="cg"))
     assert int(sol.error) == 0 and bool(sol.converged)
     np.testing.assert_array_equal(np.asarray(sol.solved), free)
     p = np.asarray(sol.pressure)
@@ -170,7 +177,7 @@ def test_tiny_network_matches_spsolve_and_conserves(tiny_net):
     two = pr.solve_pressure(topo.throat_conns, jnp.asarray(g), cs, throat_mask=topo.throat_mask,
                             node_mask=jnp.asarray(node_mask), inlet_rate=Q,
                             aggregates=pr.grid_aggregates(coords, 6, spec.outer_radius),
-                            options=pr.SolverOptions(n_coarse=36))
+                            options=pr.SolverOptions(method="cg", n_coarse=36))
     assert int(two.error) == 0 and int(two.iterations) < int(sol.iterations)
     assert np.abs(np.asarray(two.pressure)[free] - ref[free]).max() <= 1e-10 * np.abs(ref[free]).max()
 
@@ -202,16 +209,18 @@ def test_jump_loop_hand_computed():
     assert int(sol.error) == 0
 
 
-def test_vmap_equals_sequential():
+@pytest.mark.parametrize("options", METHODS[:2], ids=["direct", "cg"])
+def test_vmap_equals_sequential(options):
     # vmap over two conductance sets (and rates) equals two separate solves; the batched
-    # while_loop freezes a converged member, so even the iteration counts agree.
+    # while_loop freezes a converged member, so even the iteration counts agree. The
+    # direct path factorises the members' matrices in one batched KLU call (one pattern).
     conns, g, mask = random_network(1)
     g2 = np.where(mask, g * np.random.default_rng(5).uniform(0.5, 2.0, len(g)), g)
     gs = jnp.asarray(np.stack([g, g2]))
     rates = jnp.array([Q, 2 * Q])
-    batched = jax.vmap(lambda gg, qq: solve_random(conns, gg, mask, inlet_rate=qq))(gs, rates)
+    batched = jax.vmap(lambda gg, qq: solve_random(conns, gg, mask, inlet_rate=qq, options=options))(gs, rates)
     for k in range(2):
-        one = solve_random(conns, gs[k], mask, inlet_rate=rates[k])
+        one = solve_random(conns, gs[k], mask, inlet_rate=rates[k], options=options)
         np.testing.assert_allclose(np.asarray(batched.pressure[k]), np.asarray(one.pressure), rtol=1e-13, atol=0)
         assert int(batched.iterations[k]) == int(one.iterations)
         assert int(batched.error[k]) == int(one.error)
@@ -244,13 +253,85 @@ def test_not_converged_and_warm_start():
     # An iteration cap of 3 sets ERR_NOT_CONVERGED; a warm start from the converged
     # solution converges in (almost) no iterations to the same pressures.
     conns, g, mask = random_network(2)
-    sol = solve_random(conns, g, mask, inlet_rate=Q, options=pr.SolverOptions(max_iter=3))
+    cg = pr.SolverOptions(method="cg")
+    sol = solve_random(conns, g, mask, inlet_rate=Q, options=pr.SolverOptions(max_iter=3, method="cg"))
     assert int(sol.error) & pr.ERR_NOT_CONVERGED and not bool(sol.converged)
-    full = solve_random(conns, g, mask, inlet_rate=Q)
-    warm = solve_random(conns, g, mask, inlet_rate=Q, initial_guess=full.pressure)
+    full = solve_random(conns, g, mask, inlet_rate=Q, options=cg)
+    warm = solve_random(conns, g, mask, inlet_rate=Q, initial_guess=full.pressure, options=cg)
     assert int(warm.iterations) <= 2 and int(warm.error) == int(full.error)
     scale = float(jnp.abs(full.pressure).max())
     assert float(jnp.abs(warm.pressure - full.pressure).max()) <= 1e-10 * scale
+
+
+def test_direct_vmap_over_patterns_equals_sequential():
+    # Members with different lane ids (as the circuit's meniscus lanes differ between the
+    # members of a θ sweep) have different KLU patterns: solved one after the other under
+    # vmap, with the same pressures as separate solves (to round-off: one factorisation
+    # each, the same arithmetic).
+    nets = [random_network(s) for s in (0, 2)]
+    conns = jnp.asarray(np.stack([c for c, _, _ in nets]))
+    gs = jnp.asarray(np.stack([g for _, g, _ in nets]))
+    masks = jnp.asarray(np.stack([m for _, _, m in nets]))
+    opt = pr.SolverOptions(method="direct")
+    batched = jax.vmap(lambda c, gg, m: solve_random(c, gg, m, options=opt))(conns, gs, masks)
+    for k in range(2):
+        one = solve_random(conns[k], gs[k], masks[k], options=opt)
+        np.testing.assert_allclose(np.asarray(batched.pressure[k]), np.asarray(one.pressure), rtol=1e-13, atol=0)
+        assert int(batched.error[k]) == int(one.error)
+
+
+def test_direct_parallel_and_padded_lanes():
+    # KLU takes each (row, column) once: parallel lanes between the same two nodes sum
+    # their conductances, self-loops and out-of-range ids are dropped. A chain inlet →
+    # pore 0 → outlet with the pore–outlet link split into three parallel lanes (g, g, 2g)
+    # and two padded lanes: p_0 = Q/(4g), p_in = p_0 + Q/g_in, exactly (to 1e-14).
+    spec = pr.CircuitSpec(1)
+    conns = jnp.array([[1, 0], [0, 2], [2, 0], [0, 2], [0, 0], [5, -1]])
+    g_in, g = 2e-12, 1e-12
+    cond = jnp.array([g_in, g, g, 2 * g, 7.0, 3.0])
+    sol = pr.solve_pressure(conns, cond, spec, inlet_rate=Q, options=pr.SolverOptions(method="direct"))
+    p0 = Q / (4 * g)
+    np.testing.assert_allclose(np.asarray(sol.pressure), [p0, p0 + Q / g_in, 0.0], rtol=1e-14)
+    assert int(sol.error) == 0
+
+
+def test_direct_gradients_match_finite_differences():
+    # Reverse (grad) and forward (jvp) derivatives through the direct solve, w.r.t. the
+    # conductances, a source and the jumps, against central differences. Steps 1e-4 of
+    # each value: truncation ~1e-8 relative, round-off ~1e-16/1e-4: rtol 1e-6.
+    conns, g, mask = random_network(3, n_inlet=4, n_outlet=5)
+    n, t = SPEC_RANDOM.n_nodes, len(g)
+    rng = np.random.default_rng(9)
+    jumps = np.where(mask & (rng.random(t) < 0.3), rng.normal(0, 40.0, t), 0.0)
+    src = np.zeros(n)
+    src[3] = 0.2 * Q
+    opt = pr.SolverOptions(method="direct")
+
+    def f(gg, ss, jj):
+        sol = solve_random(conns, gg, mask, inlet_rate=Q, sources=ss, jumps=jj, options=opt)
+        return sol.pressure[P_RANDOM] + 0.3 * sol.pressure[5]
+
+    args = (jnp.asarray(g), jnp.asarray(src), jnp.asarray(jumps))
+    grads = [np.asarray(x) for x in jax.grad(f, argnums=(0, 1, 2))(*args)]
+    assert all(np.all(np.isfinite(x)) for x in grads)
+    sol0 = solve_random(conns, g, mask, inlet_rate=Q, options=opt)
+    active = np.flatnonzero(np.asarray(sol0.active_throats))
+    checks = [(0, i) for i in active[:: max(1, len(active) // 6)]] + [(1, 3)]
+    checks += [(2, i) for i in active[jumps[active] != 0][:3]]
+    for which, i in checks:
+        base = [np.asarray(a).copy() for a in args]
+        h = 1e-4 * abs(base[which][i]) if base[which][i] != 0 else 1e-3
+        plus, minus = [b.copy() for b in base], [b.copy() for b in base]
+        plus[which][i] += h
+        minus[which][i] -= h
+        fd = (float(f(*map(jnp.asarray, plus))) - float(f(*map(jnp.asarray, minus)))) / (2 * h)
+        scale = np.abs(grads[which]).max()
+        assert np.isclose(grads[which][i], fd, rtol=1e-6, atol=1e-9 * scale), (which, i, grads[which][i], fd)
+        # forward mode: the directional derivative along e_i
+        tangents = [jnp.zeros_like(a) for a in args]
+        tangents[which] = tangents[which].at[i].set(1.0)
+        _, jv = jax.jvp(f, args, tuple(tangents))
+        assert np.isclose(float(jv), fd, rtol=1e-6, atol=1e-9 * scale)
 
 
 def test_gradient_of_inlet_pressure():
