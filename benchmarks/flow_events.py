@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -104,6 +105,8 @@ def dynamic_side(pk, theta, n_steps):
             "compile_plus_8_steps_s": t_first, "steps_timed": steps, "run_s": t_run,
             "breakpoints_per_s": steps / t_run, "solves_per_breakpoint": solves / max(steps, 1),
             "s_per_solve_in_run": t_run / max(solves, 1), "one_fixed_step_solve_s": t_solve,
+            "table_us_per_pore_row": 1e6 * t_tables / net.n_pores,
+            "solver": fi.FlowOptions().solver.resolved_method(),
             "n_invaded_after": int(st.n_invaded), "status": fi.STATUS_NAMES[int(st.status)]}
 
 
@@ -117,7 +120,19 @@ def main():
     path = HERE / ".cache" / "packing_paper_0.84.h5"
     if not path.exists():
         path = HERE / ".cache" / "packing_medium_0.84.h5"
-    pk = load_packing(path)
+    if path.exists():
+        pk = load_packing(path)
+    else:
+        # no DEM packing cached: the geometric paper-scene packing of benchmarks/flow_solve.py
+        # (13 238 pores; random sequential addition, seed 0)
+        import types
+
+        sys.path.insert(0, str(HERE))
+        from flow_solve import paper_packing
+
+        scene, pos, radii = paper_packing()
+        pk = types.SimpleNamespace(scene=scene, positions=pos, radii=radii)
+        path = Path("geometric_paper_0.84_seed0 (benchmarks/flow_solve.py)")
     spec = network_spec(pk.scene, len(pk.radii))
     topo = triangulate(pk.positions, pk.radii, spec)
     geom = network_geometry(topo, pk.positions, pk.radii, spec)

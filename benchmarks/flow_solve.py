@@ -9,13 +9,14 @@ benchmarks/network_rebuild.py), not a DEM packing: the solve cost depends on the
 size and its conductance spread only. Oil conductances (η = 0.34 Pa·s) from
 ``jwet.network.throat_conductance``; injection at the paper's Q = 4.3e-11 m³/s.
 
-Measures (medians over ``--repeat`` calls, compile time apart): the jitted
-``solve_pressure`` (Jacobi-PCG, rtol 1e-12) cold and warm-started from the solution of a
-network with 1 % perturbed conductances; its CG iterations; the same with the two-level
-preconditioner (aggregates on an 8², 16², 24² grid over the cell, ``grid_aggregates``);
-its agreement with and time of ``scipy.sparse.linalg.spsolve``; the gradient of the
-inlet pressure w.r.t. all conductances; connected components and ``mark_trapped`` on the
-network. CPU timings on
+Measures (medians over ``--repeat`` interleaved rounds, compile time apart), side by side
+with ``scipy.sparse.linalg.spsolve`` in each round: the jitted ``solve_pressure`` on each
+solver path (the KLU direct solve, the default on CPU; Jacobi-CG with the scatter and the
+gathered operator, warm-started from the solution of 1 % perturbed conductances, and with
+the two-level preconditioner on a 16² grid); each path's agreement with spsolve; KLU's
+pieces (analysis, analysis + factorisation + solve, a solve with a kept factorisation);
+the gradient of the inlet pressure w.r.t. all conductances through the direct solve;
+connected components and ``mark_trapped`` on the network. CPU timings on
 this machine (2 cores shared with other jobs: the two-level timings, which use a
 multi-threaded dense mat-vec, vary by up to 5× with the load; Jacobi's by ~20 %); no GPU
 was available to the session that wrote the JSON.
@@ -84,62 +85,91 @@ def run(repeat):
     cs = pr.CircuitSpec.like(spec)
     node_mask = jnp.concatenate([topo.pore_mask, jnp.array([True, True])])
     conns, tmask = topo.throat_conns, topo.throat_mask
-
-    def solve(gg, x0=None):
-        return pr.solve_pressure(conns, gg, cs, throat_mask=tmask, node_mask=node_mask, inlet_rate=Q_PAPER,
-                                 initial_guess=x0)
-
-    t = time.perf_counter()
-    sol = jax.block_until_ready(solve(g))
-    first = time.perf_counter() - t
-    t_solve = median_time(lambda: solve(g), repeat)
-    g2 = g * (1.0 + 0.01 * jax.random.uniform(jax.random.PRNGKey(0), g.shape, minval=-1.0, maxval=1.0))
-    cold2 = solve(g2)
-    solve(g2, sol.pressure)  # compile the warm-start signature
-    t = time.perf_counter()
-    jax.block_until_ready(solve(g2, sol.pressure))
-    warm = solve(g2, sol.pressure)
-    t_warm = median_time(lambda: solve(g2, sol.pressure), repeat)
-
-    # Two-level preconditioner: aggregates on square grids over the cell.
     coords = jnp.concatenate([geom.pore_coords, jnp.zeros((2, 2))])
-    two_level = {}
-    for n_side in (8, 16, 24):
-        agg = pr.grid_aggregates(coords, n_side, scene.outer_radius)
-        opt = pr.SolverOptions(n_coarse=n_side**2)
+    agg16 = pr.grid_aggregates(coords, 16, scene.outer_radius)
 
-        def solve2(gg=g, agg=agg, opt=opt):
-            return pr.solve_pressure(conns, gg, cs, throat_mask=tmask, node_mask=node_mask, inlet_rate=Q_PAPER,
-                                     aggregates=agg, options=opt)
+    def solve(gg, opt, x0=None, agg=None):
+        return pr.solve_pressure(conns, gg, cs, throat_mask=tmask, node_mask=node_mask, inlet_rate=Q_PAPER,
+                                 initial_guess=x0, aggregates=agg, options=opt)
 
-        t = time.perf_counter()
-        s2 = jax.block_until_ready(solve2())
-        first2 = time.perf_counter() - t
-        t2 = median_time(solve2, repeat)
-        two_level[f"{n_side}x{n_side}"] = {
-            "cg_iterations": int(s2.iterations), "error": int(s2.error), "solve_ms": round(1e3 * t2, 3),
-            "compile_s": round(first2 - t2, 3), "residual_over_q": float(s2.residual) / Q_PAPER,
-            "max_rel_diff_vs_jacobi": float(jnp.abs(s2.pressure - sol.pressure).max() / jnp.abs(sol.pressure).max())}
-
-    # scipy reference.
+    # scipy reference (assembly + spsolve on the solved nodes), timed in the same process
+    ref = solve(g, pr.SolverOptions(method="direct"))
     m = np.asarray(tmask)
     c = np.asarray(conns)[m]
     gg = np.asarray(g)[m]
     n = cs.n_nodes
+    idx = np.flatnonzero(np.asarray(ref.solved))
 
     def scipy_solve():
         adj = sps.coo_matrix((np.r_[gg, gg], (np.r_[c[:, 0], c[:, 1]], np.r_[c[:, 1], c[:, 0]])), shape=(n, n)).tocsr()
         lap = (sps.diags(np.asarray(adj.sum(1)).ravel()) - adj).tocsc()
-        idx = np.flatnonzero(np.asarray(sol.solved))
         b = np.zeros(n)
         b[cs.inlet_node] = Q_PAPER
-        return idx, spl.spsolve(lap[idx][:, idx], b[idx])
+        return spl.spsolve(lap[idx][:, idx], b[idx])
 
-    idx, x_ref = scipy_solve()
-    t_scipy = median_time(scipy_solve, repeat)
-    rel = float(np.abs(np.asarray(sol.pressure)[idx] - x_ref).max() / np.abs(x_ref).max())
+    x_ref = scipy_solve()
+    g2 = g * (1.0 + 0.01 * jax.random.uniform(jax.random.PRNGKey(0), g.shape, minval=-1.0, maxval=1.0))
+    paths = {
+        "direct (KLU, analyse+factor+solve per call)": dict(opt=pr.SolverOptions(method="direct")),
+        "cg jacobi (scatter)": dict(opt=pr.SolverOptions(method="cg")),
+        "cg jacobi (gathered, max_degree 8)": dict(opt=pr.SolverOptions(method="cg", max_degree=8)),
+        "cg jacobi warm start (1% perturbed g)": dict(opt=pr.SolverOptions(method="cg"), warm=True),
+        "cg two-level 16x16": dict(opt=pr.SolverOptions(method="cg", n_coarse=256), agg=agg16),
+    }
+    out = {}
+    fns = {}
+    for name, cfg in paths.items():
+        x0 = ref.pressure if cfg.get("warm") else None
+        gg_ = g2 if cfg.get("warm") else g
+        fn = (lambda gg_=gg_, cfg=cfg, x0=x0: solve(gg_, cfg["opt"], x0, cfg.get("agg")))
+        t = time.perf_counter()
+        sol = jax.block_until_ready(fn())
+        first = time.perf_counter() - t
+        fns[name] = fn
+        p = np.asarray(sol.pressure)[idx]
+        out[name] = {"first_call_s": round(first, 3), "error": int(sol.error), "iterations": int(sol.iterations),
+                     "residual_over_q": float(sol.residual) / Q_PAPER,
+                     "max_rel_diff_vs_spsolve": (float(np.abs(p - x_ref).max() / np.abs(x_ref).max())
+                                                 if not cfg.get("warm") else None)}
+    # interleaved repeats: every path and spsolve side by side under the same load
+    times = {k: [] for k in list(paths) + ["scipy spsolve"]}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            jax.block_until_ready(fn())
+            times[name].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        scipy_solve()
+        times["scipy spsolve"].append(time.perf_counter() - t)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    for name in paths:
+        out[name]["solve_ms"] = round(1e3 * med[name], 3)
+        out[name]["ratio_to_spsolve"] = round(med[name] / med["scipy spsolve"], 3)
+        out[name]["compile_s"] = round(out[name]["first_call_s"] - med[name], 3)
 
-    grad_fn = jax.jit(jax.grad(lambda gg: solve(gg).pressure[cs.inlet_node]))
+    # KLU pieces on the same matrix (klujax directly): what a kept factorisation would give
+    import klujax
+
+    from jwet.flow import direct as dr
+    a, b = jnp.clip(conns[:, 0], 0, n - 1), jnp.clip(conns[:, 1], 0, n - 1)
+    free = ref.solved
+    gm = jnp.where(ref.active_throats, g, 0.0)
+    off = jnp.where(free[a] & free[b], -gm, 0.0)
+    diag = jnp.where(free, jnp.zeros(n).at[a].add(gm).at[b].add(gm), 1.0)
+    ai, aj, ax = jax.jit(dr.assemble)(jnp.concatenate([a, b]), jnp.concatenate([b, a]), jnp.concatenate([off, off]),
+                                      diag)
+    rhs = jnp.zeros(ai.shape[0] - 2 * a.shape[0]).at[cs.inlet_node].set(Q_PAPER)
+    sym = klujax.analyze(ai, aj, rhs.shape[0])
+    num = klujax.factor(ai, aj, ax, sym)
+    pieces = {"analyse": lambda: klujax.analyze(ai, aj, rhs.shape[0]),
+              "analyse+factor+solve (klujax.solve)": lambda: jax.jit(klujax.solve)(ai, aj, ax, rhs),
+              "solve with a kept factor": lambda: klujax.solve_with_numeric(num, rhs, sym)}
+    klu = {}
+    for k, f in pieces.items():
+        jax.block_until_ready(f())
+        klu[k + "_ms"] = round(1e3 * median_time(f, repeat), 3)
+
+    grad_fn = jax.jit(jax.grad(lambda gg: solve(gg, pr.SolverOptions(method="direct")).pressure[cs.inlet_node]))
     t = time.perf_counter()
     jax.block_until_ready(grad_fn(g))
     grad_first = time.perf_counter() - t
@@ -157,26 +187,19 @@ def run(repeat):
     return {
         "scene": "paper", "phi0": 0.84, "n_grains": int(len(radii)), "n_pores": int(topo.n_pores),
         "n_throats": int(topo.n_throats), "n_nodes_padded": n, "throat_capacity": int(conns.shape[0]),
-        "solver": "Jacobi-preconditioned CG, lax.while_loop, matrix-free segment_sum; rtol 1e-12 on ||r||2/||b||2",
-        "cg_iterations": int(sol.iterations), "converged": bool(sol.converged), "error": int(sol.error),
-        "residual_over_q": float(sol.residual) / Q_PAPER,
-        "max_rel_diff_vs_spsolve": rel,
-        "solve_ms": round(1e3 * t_solve, 3),
-        "first_call_s": round(first, 3), "compile_s": round(first - t_solve, 3),
-        "perturbed_1pct": {"cold_iterations": int(cold2.iterations), "warm_iterations": int(warm.iterations),
-                           "warm_solve_ms": round(1e3 * t_warm, 3)},
-        "two_level": two_level,
-        "spsolve_ms": round(1e3 * t_scipy, 3),
-        "grad_inlet_pressure_ms": round(1e3 * t_grad, 3), "grad_first_call_s": round(grad_first, 3),
+        "paths": out,
+        "spsolve_ms": round(1e3 * med["scipy spsolve"], 3),
+        "klu_pieces": klu,
+        "grad_inlet_pressure_direct_ms": round(1e3 * t_grad, 3), "grad_first_call_s": round(grad_first, 3),
         "components_ms": round(1e3 * t_comp, 3), "components_sweeps": int(comp.iterations),
         "n_components": int(comp.n_components),
         "mark_trapped_ms": round(1e3 * t_trap, 3), "trapped_pores_30pct_random": int((trapped == tr.TRAPPED).sum()),
-        "inlet_pressure_gamma_over_d_at_paper_q": float(sol.pressure[cs.inlet_node]) / (13e-3 / scene.mean_diameter),
-        "note": ("two-level times are bimodal on this shared 2-core machine (quiet: 45-60 ms at 16x16, "
-                 "57-78 ms at 24x24; contended: as recorded); iteration counts are the robust result"),
+        "inlet_pressure_gamma_over_d_at_paper_q": float(ref.pressure[cs.inlet_node]) / (13e-3 / scene.mean_diameter),
+        "note": ("medians of interleaved repeats (every path and spsolve in each round); the 2-core machine was "
+                 "shared with other jobs (load 5-14), so absolute times are inflated and noisy, ratios less so"),
         "device": jax.default_backend(), "cpu_count": os.cpu_count(), "platform": platform.platform(),
         "jax": jax.__version__, "gpu": "not measured: no GPU was available to this session",
-        "repeat": repeat, "command": "python benchmarks/flow_solve.py",
+        "dtype": "float64", "repeat": repeat, "command": "python benchmarks/flow_solve.py",
     }
 
 

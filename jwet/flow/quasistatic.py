@@ -69,15 +69,18 @@ import numpy as np
 
 from jwet.flow import capillary as cap
 from jwet.flow import trapping as tr
+from jwet.flow.status import STATUS_NAMES as _STATUS_NAMES
+from jwet.flow.status import FlowStatus as _FS
 
 #: Event kind of an entry from the port (the kinds of :mod:`.capillary` otherwise).
 INLET = 3
 KIND_NAMES = {**cap.KIND_NAMES, INLET: "inlet"}
 
 #: Why the run stopped.
-RUNNING, BREAKTHROUGH, NO_FRONT, MAX_STEPS = 0, 1, 2, 3
-STATUS_NAMES = {RUNNING: "running", BREAKTHROUGH: "breakthrough", NO_FRONT: "no front pore left",
-                MAX_STEPS: "invasion cap reached"}
+# the flow layer's one status vocabulary (jwet.flow.status)
+RUNNING, BREAKTHROUGH, NO_FRONT, MAX_STEPS = (int(_FS.RUNNING), int(_FS.BREAKTHROUGH), int(_FS.NO_FRONT),
+                                              int(_FS.MAX_STEPS))
+STATUS_NAMES = {int(k): v for k, v in _STATUS_NAMES.items()}
 
 #: Surface tension of the paper's water–oil pair [N/m] (MODEL_NOTES §1).
 GAMMA = 13e-3

@@ -474,8 +474,9 @@ def test_coarse_grid_rule():
 def test_solver_choices_give_the_same_run(nets, ca05):
     """The linear-solver options change how the pressures are found, not the physics.
 
-    The default (gathered operator, max_degree 5, two-level preconditioner on the automatic
-    4 × 4 grid at 413 pores), the plain scatter-Jacobi CG and the gathered Jacobi CG give
+    The default (the KLU direct solve on CPU), the CG with the gathered operator
+    (max_degree 5) and the two-level preconditioner on the automatic 4 × 4 grid at 413
+    pores, the plain scatter-Jacobi CG and the gathered Jacobi CG give
     the same events in the same order, at times equal to 1e-9 relative (each solve stops at
     rtol 1e-13; a breakpoint is located to the event tolerance 1e-7 of a pore volume, so
     round-off can move an event time by far less than that), and each conserves volume to
@@ -483,10 +484,12 @@ def test_solver_choices_give_the_same_run(nets, ca05):
     max_degree check: ERR_DEGREE would fail the run (ERR_SOLVE)."""
     net, _, pk = nets[0.68]
     fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
-    runs = {"default": ca05[140.0],
-            "scatter": driver.run_interface(net, fluid, fi.FlowOptions(solver=ps.SolverOptions(rtol=1e-13),
-                                                                       coarse_grid=0)),
-            "gathered Jacobi": driver.run_interface(net, fluid, fi.FlowOptions(coarse_grid=0))}
+    cg = lambda **kw: ps.SolverOptions(rtol=1e-13, method="cg", **kw)  # noqa: E731
+    runs = {"default (direct)": ca05[140.0],
+            "scatter": driver.run_interface(net, fluid, fi.FlowOptions(solver=cg(), coarse_grid=0)),
+            "gathered Jacobi": driver.run_interface(net, fluid, fi.FlowOptions(solver=cg(max_degree=5),
+                                                                               coarse_grid=0)),
+            "gathered two-level": driver.run_interface(net, fluid, fi.FlowOptions(solver=cg(max_degree=5)))}
     assert fi.coarse_grid_for(net.n_pores) == 4
     ref = runs["scatter"]
     for name, res in runs.items():
@@ -495,6 +498,27 @@ def test_solver_choices_give_the_same_run(nets, ca05):
         np.testing.assert_array_equal(res.event_pore, ref.event_pore, err_msg=name)
         np.testing.assert_array_equal(res.event_kind, ref.event_kind, err_msg=name)
         np.testing.assert_allclose(res.event_time, ref.event_time, rtol=1e-9, err_msg=name)
+
+
+def test_a_stopped_status_never_goes_back(nets, ca05):
+    """flow_step on a state that has stopped (FAILED, BREAKTHROUGH) returns it unchanged.
+
+    Under vmap a while loop steps every member until all stop, so a member that failed
+    is stepped again: its status must stay, and its state and record must not move."""
+    net, _, pk = nets[0.68]
+    fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    tables = fi.pore_tables(net, fluid)
+    st0 = fi.init_flow(net)
+    rec0 = fi._empty_record(4, 16, st0.front_volume.dtype)
+    step = jax.jit(fi.flow_step)
+    for status in (fi.FAILED, fi.BREAKTHROUGH):
+        st = dataclasses.replace(st0, status=jnp.int32(status), error=jnp.int32(fi.ERR_SOLVE))
+        out, rec = step(net, tables, fluid, st, rec0)
+        assert int(out.status) == status
+        for a, b in zip(jax.tree.leaves((out, rec)), jax.tree.leaves((st, rec0))):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    out, _ = step(net, tables, fluid, st0, rec0)      # a RUNNING state does advance
+    assert int(out.n_steps) == 1
 
 
 def test_breakpoint_search_needs_few_solves(ca05):
