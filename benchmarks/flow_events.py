@@ -132,7 +132,7 @@ def main():
 
         scene, pos, radii = paper_packing()
         pk = types.SimpleNamespace(scene=scene, positions=pos, radii=radii)
-        path = Path("geometric_paper_0.84_seed0 (benchmarks/flow_solve.py)")
+        path = Path("geometric_paper_0.84_seed0")
     spec = network_spec(pk.scene, len(pk.radii))
     topo = triangulate(pk.positions, pk.radii, spec)
     geom = network_geometry(topo, pk.positions, pk.radii, spec)
