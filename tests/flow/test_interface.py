@@ -524,12 +524,12 @@ def test_a_stopped_status_never_goes_back(nets, ca05):
 def test_breakpoint_search_needs_few_solves(ca05):
     """Each breakpoint is found in a few pressure solves (pinning passes included).
 
-    Measured on these runs (tiny 0.68, Ca* 0.5), mean solves per step: 140°: 8.4,
-    90°: 9.4, 46°: 10.4; before the secant extrapolation and the true-f(0) bracket: 9.0,
-    9.7, 12.5. The bounds, 1.15× the measured, catch a search that creeps again (the old
-    stand-in f(0) = −1 crept down from a long first guess: 12 solves for one breakpoint
-    in the small 46° run). Deterministic on CPU; other devices may round differently."""
-    bound = {140.0: 9.7, 90.0: 10.8, 46.0: 11.9}
+    Measured on these runs (tiny 0.68, Ca* 0.5), mean solves per step with the two-point
+    capacitor prediction of the search (interface._predict): 140°: 5.66, 90°: 5.55, 46°:
+    6.32; before it (secant extrapolation, Illinois on max f): 8.4, 9.4, 10.4. The bounds,
+    1.15× the measured, catch a search that creeps again. Deterministic on CPU; other
+    devices may round differently."""
+    bound = {140.0: 6.5, 90.0: 6.4, 46.0: 7.3}
     means = {theta: float(np.mean(res.solves)) for theta, res in ca05.items()}
     print("mean solves per step", means)
     for theta, mean in means.items():
