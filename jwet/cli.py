@@ -226,6 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("scenes", help="list the named scenes")
     s.set_defaults(func=cmd_scenes)
+    from jwet.cli_plot import add_parsers as add_plot_parsers  # jwet plot, jwet animate
+
+    add_plot_parsers(sub)
     return parser
 
 

@@ -314,3 +314,207 @@ def power_law_fit(phi, y, phi_c, y_c=None, *, correction=False, omega=OMEGA, bel
                        omega=float(omega) if correction else math.nan,
                        exponent_stderr=float(perr[1]), y_c_stderr=yc_se, a_stderr=a_se,
                        n=int(x.size), rms_residual=rms, phi_c=float(phi_c))
+
+
+# --------------------------------------------------------------------------------------
+# φ_c and the exponent together: the hinge y = y_0 + A max(φ − φ_c, 0)^β
+
+
+@dataclass(frozen=True)
+class HingeFit:
+    """y = y_0 + A · max(φ − φ_c, 0)^β with φ_c fitted (:func:`hinge_fit`).
+
+    Attributes:
+      phi_c, exponent, prefactor, y0: the fitted parameters.
+      phi_c_stderr, exponent_stderr: from the profile of the squared residual in φ_c
+        (curvature of SSR(φ_c), each φ_c with the other parameters refitted:
+        σ² = 2 s² / SSR''(φ_c), s² = SSR/(n − 4)) and from the fit covariance at φ_c.
+      n_above: number of points at φ > φ_c.
+      rms_residual: root-mean-square residual.
+    """
+
+    phi_c: float
+    exponent: float
+    prefactor: float
+    y0: float
+    phi_c_stderr: float
+    exponent_stderr: float
+    n_above: int
+    rms_residual: float
+
+    def __call__(self, phi):
+        x = np.maximum(np.asarray(phi, dtype=float) - self.phi_c, 0.0)
+        return self.y0 + self.prefactor * x**self.exponent
+
+
+def _fit_above(phi, y, phi_c, y0, exponent_bounds):
+    """(A, β, SSR, cov) of y − y0 = A x^β over x = φ − φ_c > 0, the points below held at y0."""
+    from scipy.optimize import curve_fit
+
+    x = np.maximum(phi - phi_c, 0.0)
+    above = x > 0
+    if np.sum(above) < 3:
+        return None
+    dy = y[above] - y0
+    sign = 1.0 if np.mean(dy) >= 0 else -1.0
+    ok = sign * dy > 0
+    if np.sum(ok) >= 2 and np.unique(x[above][ok]).size >= 2:
+        b0, la = np.polyfit(np.log(x[above][ok]), np.log(sign * dy[ok]), 1)
+        b0 = float(np.clip(b0, exponent_bounds[0] * 1.01, exponent_bounds[1] * 0.99))
+        a0 = sign * math.exp(la)
+    else:
+        b0, a0 = 1.0, float(np.mean(dy)) / float(np.mean(x[above]))
+
+    def model(xx, amp, beta):
+        return amp * xx**beta
+
+    try:
+        popt, pcov = curve_fit(model, x[above], dy, p0=[a0, b0],
+                               bounds=([-np.inf, exponent_bounds[0]], [np.inf, exponent_bounds[1]]),
+                               method="trf", x_scale="jac", max_nfev=5000)
+    except (RuntimeError, ValueError):
+        return None
+    ssr = float(np.sum((model(x[above], *popt) - dy) ** 2) + np.sum((y[~above] - y0) ** 2))
+    return float(popt[0]), float(popt[1]), ssr, pcov
+
+
+def hinge_fit(phi, y, *, y0=None, exponent_bounds=(0.2, 4.0), n_grid=200, min_above=4):
+    """Joint fit of φ_c and the exponent where φ_c is not known.
+
+    y = y_0 + A max(φ − φ_c, 0)^β: the background y_0 below φ_c (held when given — e.g. 0
+    for the pressure of a dry pack at zero load — otherwise the mean of the points below
+    φ_c), a power law above. The model is not differentiable in φ_c when β < 1, so φ_c is
+    found by profiling: on a grid of ``n_grid`` φ_c over the data's range (leaving
+    ``min_above`` points above), (A, β) are fitted by nonlinear least squares, and the grid
+    minimum of the total squared residual is refined by a bounded scalar minimisation.
+    The standard error of φ_c is from the curvature of that profile (see
+    :class:`HingeFit`), NaN where the profile is flat or kinked.
+
+    Raises:
+      ValueError: mismatched or non-finite input, fewer than ``min_above`` + 2 points, no
+        admissible fit.
+    """
+    from scipy.optimize import minimize_scalar
+
+    phi = _as_1d("phi", phi)
+    y = _as_1d("y", y)
+    if phi.shape != y.shape:
+        raise ValueError(f"phi and y differ in length: {phi.size} vs {y.size}")
+    if phi.size < min_above + 2:
+        raise ValueError(f"need at least {min_above + 2} points, got {phi.size}")
+    order = np.argsort(phi, kind="stable")
+    phi, y = phi[order], y[order]
+    hi = phi[-min_above]              # φ_c below the min_above-th largest φ
+    lo = phi[0] - 0.5 * (phi[1] - phi[0])
+
+    def profile(pc):
+        if y0 is None:
+            below = phi <= pc
+            base = float(np.mean(y[below])) if below.any() else float(y[0])
+        else:
+            base = float(y0)
+        r = _fit_above(phi, y, pc, base, exponent_bounds)
+        return (math.inf, None, base) if r is None else (r[2], r, base)
+
+    grid = np.linspace(lo, hi, n_grid, endpoint=False)
+    ssr = np.array([profile(pc)[0] for pc in grid])
+    if not np.any(np.isfinite(ssr)):
+        raise ValueError("hinge fit failed at every φ_c")
+    k = int(np.argmin(ssr))
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, n_grid - 1)]
+    res = minimize_scalar(lambda pc: profile(pc)[0], bounds=(a, b), method="bounded",
+                          options={"xatol": 1e-7 * max(1.0, abs(grid[k]))})
+    pc = float(res.x) if res.fun <= ssr[k] else float(grid[k])
+    s_best, fit, base = profile(pc)
+    amp, beta, _, pcov = fit
+    n = phi.size
+    n_free = 3 + int(y0 is None)
+    s2 = s_best / max(n - n_free, 1)
+    h = max(1e-4 * (phi[-1] - phi[0]), 1e-9)
+    curv = (profile(pc + h)[0] - 2 * s_best + profile(pc - h)[0]) / h**2
+    se_pc = math.sqrt(2 * s2 / curv) if curv > 0 and math.isfinite(curv) else math.nan
+    se_b = float(math.sqrt(max(pcov[1, 1], 0.0))) if np.all(np.isfinite(pcov)) else math.nan
+    return HingeFit(phi_c=pc, exponent=beta, prefactor=amp, y0=base, phi_c_stderr=se_pc,
+                    exponent_stderr=se_b, n_above=int(np.sum(phi > pc)),
+                    rms_residual=math.sqrt(s_best / n))
+
+
+# --------------------------------------------------------------------------------------
+# the paper's analysis of one run: φ_c from τ_max, then P_c, ψ, Z_c, β
+
+
+@dataclass(frozen=True)
+class JammingAnalysis:
+    """The jamming metrics of one series (a coupled run, or a compression).
+
+    Attributes:
+      phi_c, phi_c_stderr: the two-line intersection on τ_max(φ) (:func:`two_line_intersection`).
+      tau_fit: that fit.
+      pressure_fit: P − P_c = A (φ − φ_c)^ψ, P_c fitted (None when too few points above φ_c).
+      contact_fit: Z − Z_c = A (φ − φ_c)^β (1 + a (φ − φ_c)^ω), Z_c fitted, with the
+        correction to scaling (None when too few points; ``contact_fit_plain`` without it).
+      notes: why a fit is missing.
+    """
+
+    phi_c: float
+    phi_c_stderr: float
+    tau_fit: TwoLineFit | None
+    pressure_fit: PowerLawFit | None
+    contact_fit: PowerLawFit | None
+    contact_fit_plain: PowerLawFit | None
+    notes: tuple = ()
+
+    @property
+    def psi(self):
+        return self.pressure_fit.exponent if self.pressure_fit else math.nan
+
+    @property
+    def p_c(self):
+        return self.pressure_fit.y_c if self.pressure_fit else math.nan
+
+    @property
+    def beta(self):
+        return self.contact_fit.exponent if self.contact_fit else (
+            self.contact_fit_plain.exponent if self.contact_fit_plain else math.nan)
+
+    @property
+    def z_c(self):
+        f = self.contact_fit or self.contact_fit_plain
+        return f.y_c if f else math.nan
+
+    def as_dict(self) -> dict:
+        cf = self.contact_fit
+        return dict(phi_c=self.phi_c, phi_c_stderr=self.phi_c_stderr, psi=self.psi,
+                    psi_stderr=self.pressure_fit.exponent_stderr if self.pressure_fit else math.nan,
+                    p_c=self.p_c, z_c=self.z_c, beta=self.beta,
+                    beta_plain=self.contact_fit_plain.exponent if self.contact_fit_plain else math.nan,
+                    correction_a=cf.a if cf else math.nan,
+                    n_above=self.pressure_fit.n if self.pressure_fit else 0,
+                    phi_c_in_range=bool(self.tau_fit.in_range) if self.tau_fit else False,
+                    notes=list(self.notes))
+
+
+def analyse_jamming(phi, tau, pressure, z, *, min_points=3) -> JammingAnalysis:
+    """The paper's Fig. 3 analysis of one series: φ_c, then P_c and ψ, Z_c and β.
+
+    Non-finite points (φ undefined before any invasion, say) are dropped. Each fit that
+    cannot be made leaves None and a note, so that a sweep reports every run.
+    """
+    phi, tau, pressure, z = (np.asarray(v, dtype=float).ravel() for v in (phi, tau, pressure, z))
+    ok = np.isfinite(phi) & np.isfinite(tau) & np.isfinite(pressure) & np.isfinite(z)
+    phi, tau, pressure, z = phi[ok], tau[ok], pressure[ok], z[ok]
+    notes = []
+    try:
+        tl = two_line_intersection(phi, tau, min_points=min_points)
+    except ValueError as err:
+        return JammingAnalysis(math.nan, math.nan, None, None, None, None, (f"φ_c: {err}",))
+    if not tl.in_range:
+        notes.append(f"φ_c = {tl.phi_c:.4f} lies outside the data [{phi.min():.4f}, {phi.max():.4f}]")
+    fits = {}
+    for name, y, corr in (("P", pressure, False), ("Z", z, True), ("Z plain", z, False)):
+        try:
+            fits[name] = power_law_fit(phi, y, tl.phi_c, correction=corr, below="drop")
+        except ValueError as err:
+            fits[name] = None
+            notes.append(f"{name}: {err}")
+    return JammingAnalysis(tl.phi_c, tl.phi_c_stderr, tl, fits["P"], fits["Z"], fits["Z plain"], tuple(notes))

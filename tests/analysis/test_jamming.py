@@ -131,3 +131,57 @@ def test_power_law_errors():
         jm.power_law_fit(PHI_C + x[:2], y[:2], PHI_C, y_c=1.0)
     with pytest.raises(ValueError, match="below"):
         jm.power_law_fit(PHI_C + x, y, PHI_C, below="ignore")
+
+
+def test_hinge_fit_recovers_phi_c_and_exponent():
+    # P = 1e5 max(φ − φ_c, 0)^ψ, φ_c = 0.84, ψ = 1.5 (Hertzian disks), 30 points over
+    # [0.80, 0.88], noise 1 % of the largest P, background held at 0 (zero load below φ_c).
+    # The joint profile fit finds φ_c to ≈ 5e-4 and ψ to ≈ 0.03 (10 seeds: max errors 1.0e-3
+    # and 0.06); tolerances 3 stderr + 1e-3 on φ_c, 0.12 on ψ.
+    phi = np.linspace(0.80, 0.88, 30)
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        p = 1e5 * np.maximum(phi - PHI_C, 0.0) ** 1.5
+        p = p + rng.normal(0.0, 0.01 * p.max(), phi.size)
+        fit = jm.hinge_fit(phi, p, y0=0.0)
+        assert abs(fit.phi_c - PHI_C) < 3 * fit.phi_c_stderr + 1e-3, (seed, fit)
+        assert abs(fit.exponent - 1.5) < 0.12, (seed, fit)
+        assert fit.y0 == 0.0 and fit.n_above >= 10
+        assert np.isfinite(fit.phi_c_stderr) and fit.phi_c_stderr < 3e-3
+
+
+def test_hinge_fit_sublinear_with_background():
+    # Z-like: y = 3.7 + 5 (φ − φ_c)^0.5 above a flat background 3.7 that is fitted; the
+    # square-root cusp is where a derivative-based fit of φ_c fails, the profile does not.
+    # Noise 0.2 % of the rise; tolerances 2e-3 on φ_c and 0.1 on the exponent.
+    phi = np.linspace(0.80, 0.88, 40)
+    rng = np.random.default_rng(3)
+    y = 3.7 + 5.0 * np.sqrt(np.maximum(phi - PHI_C, 0.0)) + rng.normal(0, 0.002, phi.size)
+    fit = jm.hinge_fit(phi, y)
+    assert abs(fit.phi_c - PHI_C) < 2e-3 and abs(fit.exponent - 0.5) < 0.1
+    assert fit.y0 == pytest.approx(3.7, abs=0.01)
+    with pytest.raises(ValueError, match="at least 6 points"):
+        jm.hinge_fit(phi[:5], y[:5])
+
+
+def test_analyse_jamming_recovers_psi_zc_beta():
+    # The paper's Fig. 3 chain on synthetic data: τ kink at φ_c = 0.84 (slopes 200 and 2e4,
+    # noise 5), then P − P_c = 1e4 x^1.2 (P_c = 50) and Z − Z_c = x^0.87 (1 + 8.94 x^0.3)
+    # (Z_c = 3.7), noise 0.2 % on P and 1e-4 on Z, 60 points. ψ within 0.1, Z_c within 0.05,
+    # β within 0.15 (the correction fit is nearly degenerate: docs/analysis.md); a series
+    # without a kink in range reports a note, not an exception.
+    rng = np.random.default_rng(0)
+    phi = np.sort(rng.uniform(0.78, 0.90, 60))
+    x = np.maximum(phi - PHI_C, 0.0)
+    tau = np.where(phi < PHI_C, 50 + 200 * (phi - PHI_C), 50 + 2e4 * (phi - PHI_C)) + rng.normal(0, 5, 60)
+    p = 50 + 1e4 * x**1.2
+    p = p * (1 + 0.002 * rng.normal(size=60))
+    z = np.where(x > 0, 3.7 + x**0.87 * (1 + 8.94 * x**0.3), 2.0) + rng.normal(0, 1e-4, 60)
+    ja = jm.analyse_jamming(phi, tau, p, z)
+    assert abs(ja.phi_c - PHI_C) < 3e-3 and ja.tau_fit.in_range
+    assert abs(ja.psi - 1.2) < 0.1 and ja.p_c == pytest.approx(50, abs=10)
+    assert abs(ja.z_c - 3.7) < 0.05 and abs(ja.beta - 0.87) < 0.15
+    d = ja.as_dict()
+    assert d["phi_c"] == ja.phi_c and d["notes"] == []
+    few = jm.analyse_jamming(phi[:4], tau[:4], p[:4], z[:4])
+    assert math.isnan(few.phi_c) and few.notes and few.pressure_fit is None
