@@ -108,8 +108,9 @@ def zero_load(scene_name, phi0=0.77):
     from jwet.analysis.compression import compression_series, jamming_point_from_compression
 
     cache = HERE / ".cache" / f"zero_load_{scene_name}_{phi0}.pkl"
-    if cache.exists():
-        return pickle.loads(cache.read_bytes())
+    if cache.exists():   # the series are cached; the jamming point is recomputed from them
+        return {k: (series, jamming_point_from_compression(series), wall)
+                for k, (series, _, wall) in pickle.loads(cache.read_bytes()).items()}
     pk = _packing(scene_name, phi0)
     out = {}
     phis = np.r_[phi0, np.arange(0.78, 0.8801, 0.005)]
@@ -141,10 +142,38 @@ def analyse(scene_name):
                platform=platform.platform(), cpu_count=os.cpu_count(), dtype="float64", jax_version=jax.__version__,
                scene=scene_name, seed=SEED, figures=[str(p.relative_to(ROOT)) for p in paths], **summary)
     doc["zero_load"] = {k: dict(v[1].as_dict(), wall_s=v[2], series=v[0].as_dict()) for k, v in zero.items()}
+    doc["vs_paper"] = vs_paper(summary["members"], doc["zero_load"])
     out = HERE / "results" / "sweeps"
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{scene_name}.json").write_text(json.dumps(doc, indent=1, default=float))
     print(f"wrote {out / f'{scene_name}.json'} and {len(paths)} figures")
+
+
+PAPER = dict(phi_c_at_077="0.83-0.86, rising with θ from 75° to 140°", psi="1.06-1.39", z_c="3.49-3.96",
+             beta="0.87 (correction a = 8.94)", phi_c_zero_load="0.84", regime_iv_density="0.83",
+             suction_pa="-50 to -10")
+
+
+def vs_paper(rows, zero):
+    """The table of the note: jwet's numbers beside the paper's."""
+    at077 = sorted((r for r in rows if abs(r["phi0"] - 0.77) < 1e-6), key=lambda r: r["theta"])
+    jam = lambda r, k: r["jamming"].get(k)  # noqa: E731
+    iv = [r for r in rows if r["regime"] == "IV"]
+    return dict(
+        paper=PAPER,
+        regimes={f"{r['theta']:g}/{r['phi0']:.2f}": dict(regime=r["regime"], status=r["status"],
+                                                         borderline=r["borderline"]) for r in rows},
+        phi_c_at_077={f"{r['theta']:g}": dict(phi_c=jam(r, "phi_c"), stderr=jam(r, "phi_c_stderr"),
+                                              in_range=jam(r, "phi_c_in_range")) for r in at077},
+        psi={f"{r['theta']:g}/{r['phi0']:.2f}": jam(r, "psi") for r in rows},
+        z_c={f"{r['theta']:g}/{r['phi0']:.2f}": jam(r, "z_c") for r in rows},
+        beta={f"{r['theta']:g}/{r['phi0']:.2f}": dict(corrected=jam(r, "beta"), plain=jam(r, "beta_plain"),
+                                                      a=jam(r, "correction_a")) for r in rows},
+        phi_c_zero_load={k: dict(whole_cell=v["phi_c"], interior=v["phi_c_interior"], z_c=v["z_c"], psi=v["psi"])
+                         for k, v in zero.items()},
+        regime_iv_density=[r["phi_invaded_last"] for r in iv] or "no regime IV cell in this sweep",
+        suction_pa=[dict(min=r["min_p_inj_pa"], mean=r["mean_p_inj_pa"]) for r in iv]
+        or "no regime IV cell in this sweep")
 
 
 def main(argv=None):

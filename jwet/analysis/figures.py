@@ -108,11 +108,14 @@ def fig1_morphology(sweep, *, path=None, borderline=True):
             m = ms[0]
             draw_morphology(ax, m)
             label = m.regime
+            if m.status != "breakthrough":
+                ax.text(0.5, 0.02, f"{m.status} ({m.steps['time'].size} steps)", transform=ax.transAxes,
+                        ha="center", va="bottom", fontsize=5, color="0.3")
             flag = any("borderline" in r for r in m.info.get("reasons", [])) if borderline else False
             ax.text(0.04, 0.96, label + ("*" if flag else ""), transform=ax.transAxes, ha="left", va="top",
                     fontsize=10, fontweight="bold", color=REGIME_COLOURS.get(label, "k"),
                     bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1))
-    fig.suptitle("invading fluid at breakthrough; I fracturing, II frictional fingers, III capillary invasion, "
+    fig.suptitle("invading fluid at breakthrough (or at the step cap, noted); I fracturing, II frictional fingers, III capillary invasion, "
                  "IV capillary compaction (* borderline)", fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
@@ -175,7 +178,7 @@ def fig3_jamming(members, *, zero_load=None, path=None):
             (pts,) = ax.plot(phi[ok], y[ok], "o", ms=2.5, color=colour,
                              label=f"θ = {m.contact_angle:g}°, φ0 = {m.phi0:.2f}" if key == "tau_max" else None)
             colour = pts.get_color()
-        if ja.tau_fit is not None:
+        if ja.tau_fit is not None and ja.tau_fit.in_range:   # no line to a φ_c the data never reach
             tl = ja.tau_fit
             xs = np.linspace(np.nanmin(phi), np.nanmax(phi), 50)
             lo, hi = xs[xs <= tl.phi_c], xs[xs >= tl.phi_c]
@@ -203,12 +206,17 @@ def fig3_jamming(members, *, zero_load=None, path=None):
             ax.axvline(jp.phi_c, color="0.4", lw=0.8, ls="--")
     insets[1].set_title(r"$P-P_c$ vs $\phi-\phi_c$", fontsize=6)
     insets[2].set_title(r"$Z-Z_c$ vs $\phi-\phi_c$", fontsize=6)
+    from matplotlib.ticker import NullFormatter
+
     for ins in insets[1:]:
         ins.tick_params(labelsize=5)
+        ins.xaxis.set_minor_formatter(NullFormatter())
+        ins.yaxis.set_minor_formatter(NullFormatter())
     for ax, (_, label) in zip(axes, keys):
         ax.set_ylabel(label)
-    axes[0].set_yscale("symlog", linthresh=1.0)
-    axes[1].set_yscale("symlog", linthresh=1.0)
+    for ax in axes[:2]:            # τ_max, P ≥ 0 (compression positive): zero to 1 Pa linear
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylim(bottom=0.0)
     axes[2].set_xlabel(r"$\phi$")
     axes[0].legend(fontsize=6, loc="lower right")
     axes[0].set_title("(a) τ_max: two-line φ_c (x), (b) P, (c) Z with power laws above φ_c", fontsize=8)

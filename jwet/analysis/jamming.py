@@ -453,7 +453,8 @@ class JammingAnalysis:
       pressure_fit: P − P_c = A (φ − φ_c)^ψ, P_c fitted (None when too few points above φ_c).
       contact_fit: Z − Z_c = A (φ − φ_c)^β (1 + a (φ − φ_c)^ω), Z_c fitted, with the
         correction to scaling (None when too few points; ``contact_fit_plain`` without it).
-      notes: why a fit is missing.
+      notes: why a fit is missing. A φ_c outside the data's φ range (the series never
+        crosses the kink) leaves the power laws out.
     """
 
     phi_c: float
@@ -509,7 +510,9 @@ def analyse_jamming(phi, tau, pressure, z, *, min_points=3) -> JammingAnalysis:
     except ValueError as err:
         return JammingAnalysis(math.nan, math.nan, None, None, None, None, (f"φ_c: {err}",))
     if not tl.in_range:
-        notes.append(f"φ_c = {tl.phi_c:.4f} lies outside the data [{phi.min():.4f}, {phi.max():.4f}]")
+        notes.append(f"φ_c = {tl.phi_c:.4f} lies outside the data [{phi.min():.4f}, {phi.max():.4f}]: no "
+                     "jamming transition in this series; no power laws fitted")
+        return JammingAnalysis(tl.phi_c, tl.phi_c_stderr, tl, None, None, None, tuple(notes))
     fits = {}
     for name, y, corr in (("P", pressure, False), ("Z", z, True), ("Z plain", z, False)):
         try:

@@ -183,5 +183,12 @@ def test_analyse_jamming_recovers_psi_zc_beta():
     assert abs(ja.z_c - 3.7) < 0.05 and abs(ja.beta - 0.87) < 0.15
     d = ja.as_dict()
     assert d["phi_c"] == ja.phi_c and d["notes"] == []
+    # two near-parallel branches (slopes 10 and 10.5, a step of 1 between them) meet at
+    # φ = −2, far outside the data: no jamming transition, so no power law is fitted
+    xs = np.linspace(0.78, 0.82, 12)
+    step = np.where(xs < 0.80, 10 * xs, 10.5 * xs + 1)
+    out = jm.analyse_jamming(xs, step, step, step)
+    assert not out.tau_fit.in_range and out.phi_c == pytest.approx(-2.0)
+    assert out.pressure_fit is None and out.contact_fit is None and "outside the data" in out.notes[0]
     few = jm.analyse_jamming(phi[:4], tau[:4], p[:4], z[:4])
     assert math.isnan(few.phi_c) and few.notes and few.pressure_fit is None
