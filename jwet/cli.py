@@ -670,6 +670,10 @@ def build_parser() -> argparse.ArgumentParser:
         x = sub.add_parser(name, help=help_text)
         add_arguments(x)
         x.set_defaults(func=func)
+
+    from jwet.cli_plot import add_parsers as add_plot_parsers  # jwet plot, jwet animate
+
+    add_plot_parsers(sub)
     return parser
 
 
