@@ -44,6 +44,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time as _time
+import warnings
 from dataclasses import dataclass, field
 
 import jax
@@ -60,6 +61,7 @@ from jwet.flow import interface as fi
 from jwet.flow.driver import member_tables, stack_fluids
 from jwet.flow import trapping as tr
 from jwet.grains import dynamics as dyn
+from jwet.grains import mobility as mob
 from jwet.network import needs_retriangulation, network_geometry, network_spec, triangulate
 from jwet.network.remap import remap_invaded_fraction, transfer_plan
 from jwet.network.spec import ERR_INVERTED
@@ -77,8 +79,17 @@ class CouplingOptions:
     Attributes:
       invasions_per_step: pores invaded per flow advance before the grains relax.
       max_flow_steps: breakpoints allowed in one flow advance.
-      relax_tolerance: unbalanced-force ratio that ends a relaxation.
-      max_relax_steps: DEM steps allowed per relaxation.
+      mobility: how the grains advance between flow advances. ``"quasistatic"`` (default):
+        Cundall-damped relaxation to ``relax_tolerance`` or ``max_relax_steps`` (no time).
+        ``"drag"`` (opt-in, :func:`simulate` only, not yet validated on coupled runs):
+        overdamped beads with the two-plate lubrication drag of the defending fluid,
+        integrated over the flow time of the advance (:mod:`jwet.grains.mobility`);
+        ``max_relax_steps`` then counts Newton iterations.
+      mobility_substeps: backward-Euler sub-steps per flow advance (``"drag"``).
+      relax_tolerance: residual (``"drag"``) or unbalanced-force (``"quasistatic"``) ratio
+        that ends a relaxation.
+      max_relax_steps: iterations (DEM steps) allowed per relaxation: with ``"drag"`` a guard,
+        whose hits are counted (``Coupled.capped_relaxations``) and warned about.
       relax_chunk: DEM steps per jitted chunk.
       frozen: grains held fixed (the rigid flow model).
       time_step: DEM time step [s]; None: 0.2 T_R of the smallest grain (of all members
@@ -90,6 +101,8 @@ class CouplingOptions:
 
     invasions_per_step: int = 1
     max_flow_steps: int = 128
+    mobility: str = "quasistatic"
+    mobility_substeps: int = 1
     relax_tolerance: float = 1e-3
     max_relax_steps: int = 4000
     relax_chunk: int = 1000
@@ -104,6 +117,10 @@ class CouplingOptions:
             raise ValueError("invasions_per_step must be >= 1")
         if self.max_relax_steps < 0 or self.relax_chunk < 1:
             raise ValueError("max_relax_steps must be >= 0 and relax_chunk >= 1")
+        if self.mobility not in ("drag", "quasistatic"):
+            raise ValueError(f"mobility must be 'drag' or 'quasistatic', got {self.mobility!r}")
+        if self.mobility_substeps < 1:
+            raise ValueError("mobility_substeps must be >= 1")
 
 
 @dataclass
@@ -137,6 +154,7 @@ class Coupled:
         return t1
     retriangulations: int = 0
     relax_steps: int = 0
+    capped_relaxations: int = 0
     pushed_invasions: int = 0
     event_capacity: int | None = None
 
@@ -559,15 +577,31 @@ def coupled_step(c: Coupled, options: CouplingOptions):
         options.max_flow_steps, c.event_capacity)
     jax.block_until_ready(st)
     c._tick("flow", t)
+    flow_time = float(st.time) - float(c.flow.time)
     if not _after_flow(c, st, options):
         return c, rec, None
     t = _time.perf_counter()
-    gstate, res = dyn.relax(c.dem, c.grain_state, c.grains, c.material, c.dt, tolerance=options.relax_tolerance,
-                            max_steps=max(options.max_relax_steps, 1), chunk=options.relax_chunk,
-                            external_force=c.load, check_dt=False)
+    gstate, res = relax_grains(c, options, flow_time)
     c._tick("relax", t)
     _after_relax(c, gstate, res, options)
     return c, rec, res
+
+
+def grain_mobility(c: Coupled):
+    """The drag coefficients of ``c``'s grains in its defending fluid and gap (:mod:`jwet.grains.mobility`)."""
+    return mob.bead_mobility(c.grains.radius, c.scene.gap, c.fluid.viscosity_defending)
+
+
+def relax_grains(c: Coupled, options: CouplingOptions, flow_time: float):
+    """The grains' advance after a flow advance of ``flow_time`` [s] under the loads ``c.load``."""
+    if options.mobility == "drag":
+        return mob.advance(c.dem, c.grain_state, c.grains, c.material, grain_mobility(c), flow_time,
+                           substeps=options.mobility_substeps, tolerance=options.relax_tolerance,
+                           max_steps=max(options.max_relax_steps, 1), chunk=options.relax_chunk,
+                           external_force=c.load)
+    return dyn.relax(c.dem, c.grain_state, c.grains, c.material, c.dt, tolerance=options.relax_tolerance,
+                     max_steps=max(options.max_relax_steps, 1), chunk=options.relax_chunk,
+                     external_force=c.load, check_dt=False)
 
 
 def _after_flow(c: Coupled, st: fi.FlowState, options: CouplingOptions) -> bool:
@@ -603,6 +637,11 @@ def _after_relax(c: Coupled, gstate, res, options: CouplingOptions) -> None:
     x1 = np.asarray(gstate.position)
     c.grain_state = gstate
     c.relax_steps = res.steps
+    if res.outcome == dyn.RelaxOutcome.CAPPED and options.mobility == "drag":
+        if c.capped_relaxations == 0:
+            warnings.warn(f"coupling step {c.step}: the grains' advance hit the guard of {options.max_relax_steps} "
+                          f"iterations ({res.message}); raise max_relax_steps", RuntimeWarning, stacklevel=3)
+        c.capped_relaxations += 1
     radii = np.asarray(c.grains.radius)
     s_done = 0.0
     for _ in range(MAX_REBUILDS_PER_STEP + 1):
@@ -799,6 +838,9 @@ def simulate_batch(packing, fluids: fi.FluidProperties, material: GrainMaterial 
     """
     from jwet.grains.batch import batch_relax
 
+    if options.mobility != "quasistatic":
+        raise ValueError("simulate_batch relaxes with mobility='quasistatic' only (the batched drag advance is "
+                         "not written yet); run the members apart with simulate")
     n = int(np.shape(fluids.contact_angle)[0])
     if isinstance(packing, (list, tuple)):
         members = init_padded(list(packing), fluids, material, options)
