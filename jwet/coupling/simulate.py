@@ -18,7 +18,9 @@ Quasi-static staggered scheme. One *coupling step* k:
 3. **Relaxation** (:func:`jwet.grains.dynamics.relax`): Cundall-damped DEM under those
    constant loads to an unbalanced-force ratio ``relax_tolerance`` or ``max_relax_steps``
    steps (a loose pack with no contact cannot balance a load; the cap turns the relaxation
-   into a damped advance, documented).
+   into a damped advance, documented). Opt-in, ``CouplingOptions(mobility="drag")``: the
+   grains overdamped in the oil, advanced over the flow time of the advance
+   (:mod:`jwet.grains.mobility`; :func:`relax_grains`).
 4. **Geometry** on the fixed topology (:func:`jwet.network.network_geometry`); the new pore
    volumes change the fluid balance instantly: the invaded pores' change ΔV_inv (the
    growing cavity consumes invading fluid) is taken from the front pores in proportion to
