@@ -7,5 +7,7 @@
   window of fixed event sequence, and the pores' entry pressures, as smooth functions of
   (θ, γ, η_inv, η_def, Q).
 * :mod:`~jwet.sensitivity.calibrate`: recovering θ from a synthetic P_inj(t) with optax.
+* :mod:`~jwet.sensitivity.outcomes`: breakthrough outcomes of whole runs and their
+  finite-difference elasticities (the event sequence changes over a run).
 * :mod:`~jwet.sensitivity.examples`: the small loaded pack of the tests and the notebook.
 """

@@ -189,12 +189,33 @@ def _newton_scalar(g, x0):
     return c[0]
 
 
-def _replay(net, window: EventWindow, p):
-    """(t_n (K+1,), P_inj at the end of each step (K,), v at the start of each step (K, P))."""
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class WindowArrays:
+    """The arrays of an :class:`EventWindow` (a pytree: an argument of jitted functions)."""
+
+    states: fi.FlowState        # stacked, (K, ...): the state before each step
+    fire: jax.Array
+    receding: jax.Array
+    cleared: jax.Array
+    times: jax.Array            # (K + 1,) nominal t_n
+
+
+def window_arrays(window: EventWindow) -> WindowArrays:
+    return WindowArrays(states=_stack_states(window.states[:-1]), fire=jnp.asarray(window.fire),
+                        receding=jnp.asarray(window.receding), cleared=jnp.asarray(window.cleared),
+                        times=jnp.asarray(window.times))
+
+
+def _replay(net, w, p, options=None):
+    """(t_n (K+1,), P_inj at the end of each step (K,), v at the start of each step (K, P)).
+
+    ``w``: an :class:`EventWindow` or its :class:`WindowArrays` (then pass ``options``)."""
+    if isinstance(w, EventWindow):
+        options = w.options
+        w = window_arrays(w)
     fluid = fluid_from_vector(p)
-    options = window.options
     tables = fi.pore_tables(net, fluid, options)
-    stacked = _stack_states(window.states[:-1])
 
     def step_fn(carry, xs):
         v, t = carry
@@ -205,18 +226,37 @@ def _replay(net, window: EventWindow, p):
         def g(dt):          # Eq. (1)
             return fi.advance_fixed(net, tables, fluid, st, dt, options).front_volume[fire] - target
 
-        dt = jax.lax.custom_root(g, dt_rec, lambda fun, x0: _newton_scalar(fun, x0), lambda gl, y: y / gl(1.0))
+        dt = jax.lax.custom_root(g, dt_rec, lambda fun, x0: _newton_scalar(fun, x0),
+                                 lambda gl, y: y / gl(jnp.ones_like(y)))
         out = fi.advance_fixed(net, tables, fluid, st, dt, options)
         front = st_rec.pore_state == tr.FRONT
         v_next = jnp.where(cleared, 0.0, jnp.where(front, out.front_volume, v))
         return (v_next, t + dt), (t + dt, out.inlet_pressure, v)
 
-    xs = (stacked, jnp.asarray(window.fire), jnp.asarray(window.receding), jnp.asarray(window.cleared),
-          jnp.asarray(np.diff(window.times)))
-    v0 = jnp.asarray(window.states[0].front_volume)
-    t0 = jnp.asarray(window.times[0])
+    xs = (w.states, w.fire, w.receding, w.cleared, jnp.diff(w.times))
+    v0 = w.states.front_volume[0]
+    t0 = w.times[0]
     _, (times, p_inj, vs) = jax.lax.scan(step_fn, (v0, t0), xs)
     return jnp.concatenate([t0[None], times]), p_inj, vs
+
+
+def signal_at(net, w: WindowArrays, params, times, options: fi.FlowOptions):
+    """P_inj at ``times`` (traced; each in the step of the nominal window that holds it,
+    clipped to the window) as a smooth function of ``params`` (pure, jittable)."""
+    times = jnp.asarray(times)
+    k = w.fire.shape[0]
+    which = jnp.clip(jnp.searchsorted(w.times, times, side="right") - 1, 0, k - 1)
+    fluid = fluid_from_vector(params)
+    tables = fi.pore_tables(net, fluid, options)
+    t_n, _, vs = _replay(net, w, params, options)
+
+    def one(a):
+        t, n = a
+        st_rec = jax.tree.map(lambda x: x[n], w.states)
+        st = fi.FlowState(**{**st_rec.__dict__, "front_volume": vs[n]})
+        return fi.advance_fixed(net, tables, fluid, st, jnp.maximum(t - t_n[n], 0.0), options).inlet_pressure
+
+    return jax.lax.map(one, (times, which))
 
 
 def window_signal(net: fi.FlowNetwork, window: EventWindow, params) -> tuple[jax.Array, jax.Array]:
@@ -227,27 +267,13 @@ def window_signal(net: fi.FlowNetwork, window: EventWindow, params) -> tuple[jax
 
 
 def inlet_pressure_at(net: fi.FlowNetwork, window: EventWindow, params, times) -> jax.Array:
-    """P_inj(t) [Pa] at sample times inside the window (host-chosen intervals at the nominal
+    """P_inj(t) [Pa] at sample times inside the window (intervals chosen at the nominal
     parameters): the backward-Euler solve of length t − t_n(p) from the state of step n,
     with the state's front volumes and t_n differentiable in ``params``."""
-    t_nom = window.times
     times_np = np.asarray(times, float)
-    if np.any(times_np < t_nom[0]) or np.any(times_np >= t_nom[-1]):
+    if np.any(times_np < window.times[0]) or np.any(times_np >= window.times[-1]):
         raise WindowError("sample times must lie inside the window [t_first, t_last)")
-    which = np.searchsorted(t_nom, times_np, side="right") - 1
-    fluid = fluid_from_vector(params)
-    options = window.options
-    tables = fi.pore_tables(net, fluid, options)
-    t_n, _, vs = _replay(net, window, params)
-    stacked = _stack_states(window.states[:-1])
-
-    def one(t, n):
-        st_rec = jax.tree.map(lambda a: a[n], stacked)
-        st = fi.FlowState(**{**st_rec.__dict__, "front_volume": vs[n]})
-        out = fi.advance_fixed(net, tables, fluid, st, t - t_n[n], options)
-        return out.inlet_pressure
-
-    return jax.vmap(one)(jnp.asarray(times_np), jnp.asarray(which))
+    return signal_at(net, window_arrays(window), params, times_np, window.options)
 
 
 def entry_pressures(net: fi.FlowNetwork, params, meniscus_set=None,

@@ -99,3 +99,23 @@ def test_window_derivatives_match_forward_finite_differences(mini_net):
         tables = fi.pore_tables(net, fluid, w.options)
         ref = fi.advance_fixed(net, tables, fluid, st, t - w.times[n], w.options)
         assert p_mid[n] == pytest.approx(float(ref.inlet_pressure), rel=1e-10)
+
+
+@pytest.mark.slow
+def test_window_vmap_over_parameter_sets_equals_loop(mini_net):
+    """vmap of the replay (and of its θ-derivative) over three parameter sets near the
+    nominal one (θ ± 0.01°, γ + 0.1 %: the event sequence holds) equals the loop to 1e-10."""
+    net, fluid = mini_net
+    w = evs.record_window(net, fluid, 4)
+    p0 = evs.fluid_vector(fluid)
+    ps = jnp.stack([p0, p0.at[0].add(0.01), p0.at[0].add(-0.01).at[1].multiply(1.001)])
+
+    def f(p):
+        t, pin = evs.window_signal(net, w, p)
+        d = jax.jvp(lambda x: evs.window_signal(net, w, x)[1], (p,), (jnp.eye(5)[0],))[1]
+        return jnp.concatenate([t, pin, d])
+
+    fj = jax.jit(f)
+    batched = np.asarray(jax.jit(jax.vmap(f))(ps))
+    for i in range(3):
+        np.testing.assert_allclose(batched[i], np.asarray(fj(ps[i])), rtol=1e-10)
