@@ -15,7 +15,7 @@ On the mini pack (jwet.sensitivity.examples: 93 grains, 222 pores), at the paper
 3. the run to breakthrough: central differences (±2 %) of P_inj at breakthrough, its
    maximum and the breakthrough time in (θ, γ, η_def, Q) (forward runs: the event sequence
    changes over a whole run, so these are finite differences, not derivatives);
-4. θ recovered by Adam from a synthetic P_inj(t) made at θ = 120°, starting at 96° (−20 %).
+4. θ recovered by optax's SGD from a synthetic P_inj(t) made at θ = 120°, starting at 96° (−20 %).
 
 Compile time is reported apart from run time (the median of 3 runs). Other work shared
 the 2 CPU cores while this ran: timings are noisy, compare the ratios.
@@ -137,10 +137,10 @@ def calibration_part(net, q):
     hidden, start, k = 120.0, 96.0, 6
     times, obs = cal.observe(net, fi.paper_fluids(hidden, q), k, 12)
     t0 = time.perf_counter()
-    res = cal.calibrate_theta(net, fi.paper_fluids(start, q), times, obs, n_steps=k + 4, iterations=40,
-                              optimizer=optax.adam(0.04), progress=lambda th, l: print(f"  theta {th:.3f} loss {l:.3e}"))
+    res = cal.calibrate_theta(net, fi.paper_fluids(start, q), times, obs, n_steps=k + 4, iterations=25,
+                              optimizer=optax.sgd(0.3), progress=lambda th, l: print(f"  theta {th:.3f} loss {l:.3e}", flush=True))
     wall = time.perf_counter() - t0
-    return dict(hidden_deg=hidden, start_deg=start, optimizer="adam(0.04) on u = theta/100", samples=len(times),
+    return dict(hidden_deg=hidden, start_deg=start, optimizer="sgd(0.3) on u = theta/100", samples=len(times),
                 window_steps=k, theta=res.theta, loss=res.loss, grad=res.grad, samples_used=res.samples_used,
                 final_deg=res.final, error_deg=res.final - hidden, wall_s=wall)
 
@@ -160,7 +160,7 @@ def figure(c):
     b.semilogy(c["loss"], "o-", ms=3)
     b.set_xlabel("iteration")
     b.set_ylabel("loss (mean squared relative P_inj misfit)")
-    fig.suptitle("Calibration of θ from a synthetic P_inj(t) (mini pack, Adam)")
+    fig.suptitle("Calibration of θ from a synthetic P_inj(t) (mini pack, optax SGD)")
     fig.tight_layout()
     FIG.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(FIG, dpi=120)
@@ -180,8 +180,6 @@ def main():
              ("flow_window", lambda: flow_window_part(net, fluid)),
              ("breakthrough", lambda: breakthrough_part(net, fluid))]
     only = set(sys.argv[1:])
-    if OUT.exists():
-        result = {**json.loads(OUT.read_text()), **result}
     for name, fn in parts:
         if only and name not in only:
             continue
@@ -189,7 +187,9 @@ def main():
         print(name, flush=True)
         result[name] = fn()
         result[name]["part_wall_s"] = time.perf_counter() - t0
-        OUT.write_text(json.dumps(result, indent=1))
+        # read-modify-write: parts may run in separate processes (python benchmarks/sensitivity.py PART ...)
+        merged = {**(json.loads(OUT.read_text()) if OUT.exists() else {}), **result}
+        OUT.write_text(json.dumps(merged, indent=1))
         if name == "calibration":
             figure(result[name])
         print(json.dumps(result[name], indent=1)[:2000], flush=True)

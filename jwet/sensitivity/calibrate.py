@@ -12,7 +12,9 @@ that the next iteration simply sees). The window has a fixed number of steps (on
 compilation); samples past its end at the current θ are left out of the mean.
 
 θ is optimised in a scaled variable u = θ/θ_scale so that one optimiser step size suits
-it; any optax gradient transformation can be passed (default Adam).
+it; any optax gradient transformation can be passed (default SGD at rate 0.3: the loss
+is near c (θ − θ*)² with 2c·1e4 ≈ 2.6 in u, so the step contracts the error by ~0.2;
+Adam's momentum overshoots on this one-parameter least-squares problem).
 """
 
 from __future__ import annotations
@@ -72,12 +74,14 @@ def calibrate_theta(net, fluid0: fi.FluidProperties, times, observed, *, n_steps
     Each iteration records ``n_steps`` steps at the current θ, then takes one optimiser
     step on dL/du (u = θ/θ_scale). Stops after ``iterations`` or when |Δθ| < ``tol`` deg.
     """
-    optimizer = optax.adam(0.05) if optimizer is None else optimizer
+    optimizer = optax.sgd(0.3) if optimizer is None else optimizer
     times = np.asarray(times, float)
     observed = jnp.asarray(observed)
     scale = float(jnp.max(jnp.abs(observed)))
     p_base = evs.fluid_vector(fluid0)
-    u = jnp.asarray(float(fluid0.contact_angle) / theta_scale)
+    # a strong float64 from the start: optax returns strong arrays, and a weak-typed first
+    # iterate would compile the loss twice
+    u = jnp.array(float(fluid0.contact_angle) / theta_scale, dtype=jnp.float64)
     state = optimizer.init(u)
     out = CalibrationResult()
 
