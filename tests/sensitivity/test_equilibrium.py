@@ -6,7 +6,7 @@ stick/slip status. Checks:
 
 * the frozen-history force balance at the reference is jwet's DEM force (same law);
 * Newton polishes the DEM state (ratio 1e-7) to a root at round-off (ratio < 1e-11);
-* the implicit derivative (custom_root, Eq. 1) of x*, φ, P, τ_max in (G, μ) equals central
+* (slow: ~150 s on the shared 2 cores, mostly compilation) the implicit derivative (custom_root, Eq. 1) of x*, φ, P, τ_max in (G, μ) equals central
   finite differences of the root. The root is smooth in (G, μ) at a fixed contact set, so
   the FD error is truncation O(h²) ~ 1e-8 plus the round-off of the root over h (h = 1e-4 G,
   1e-3 μ: dφ/dμ is small, 3e-6, and φ carries ~1e-15 of root noise): tolerance 1e-5
@@ -50,6 +50,7 @@ def test_force_balance_mirrors_the_dem_law(mini_loaded):
     assert float(jnp.max(jnp.abs(ft * r_bar - torque))) < 1e-12 * scale * r_bar
 
 
+@pytest.mark.slow
 def test_implicit_derivative_matches_finite_differences(mini_loaded):
     lp, ref, prm, mat, window = mini_loaded
     g0, mu0 = float(mat.shear_modulus), float(mat.friction)

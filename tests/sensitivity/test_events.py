@@ -1,7 +1,7 @@
 """Derivatives of the rigid-pack dynamics on a window of fixed event sequence, and of the
 entry pressures.
 
-* d(P_e of every pore)/dθ (κ_t by implicit differentiation in jwet.flow.capillary) equals
+* (slow: 535 s on the shared cores, nearly all compilation) d(P_e of every pore)/dθ (κ_t by implicit differentiation in jwet.flow.capillary) equals
   central differences with h = 1e-3° (truncation ~h² P''' ~ 1e-9 relative, the touch/overlap
   roots are converged to ~1e-12 in κa): tolerance 1e-6 relative to the largest entry; vmap
   over θ equals the loop to 1e-12.
@@ -38,6 +38,7 @@ def mini_net():
     return net, fi.paper_fluids(120.0, q)
 
 
+@pytest.mark.slow
 def test_entry_pressure_derivative_in_theta(mini_net):
     net, fluid = mini_net
     p0 = evs.fluid_vector(fluid)
