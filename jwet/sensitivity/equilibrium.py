@@ -266,7 +266,9 @@ def equilibrium(ref: Reference, params: EquilibriumParams, *, newton_steps: int 
     Newton's method (dense Jacobian, minimum-norm steps) from q_ref, ``newton_steps``
     iterations (quadratic convergence: 4–6 suffice from a DEM state at ratio 1e-4); the
     derivative through ``jax.lax.custom_root`` with ``solver`` "dense" or "gmres" for the
-    tangent solve of Eq. (1). Pure and jittable; vmap over stacked ``params``.
+    tangent solve of Eq. (1). Pure and jittable; vmap over stacked ``params``. With "gmres"
+    only forward mode works (reverse mode would transpose JAX's gmres inside custom_root,
+    not implemented in jax 0.10.1); "dense" supports both.
     """
     n = ref.position.shape[0]
 

@@ -138,8 +138,11 @@ def test_gmres_and_vmap(mini_loaded):
     lp, ref, prm, mat, window = mini_loaded
     g0, mu0 = float(mat.shear_modulus), float(mat.friction)
 
+    # forward mode: with GMRES as the tangent solve, reverse mode would transpose JAX's gmres
+    # inside custom_root, which jax 0.10.1 does not implement (NotImplementedError)
     def dphi(g, mu, solver):
-        return jax.grad(lambda gg: eq.relaxed_measures(ref, _with(prm, gg, mu), window, solver=solver).pressure)(g)
+        return jax.jvp(lambda gg: eq.relaxed_measures(ref, _with(prm, gg, mu), window, solver=solver).pressure,
+                       (g,), (1.0,))[1]
 
     dense = jax.jit(lambda g, mu: dphi(g, mu, "dense"))
     gm = jax.jit(lambda g, mu: dphi(g, mu, "gmres"))
