@@ -288,8 +288,8 @@ def entry_pressures(net: fi.FlowNetwork, params, meniscus_set=None,
 
 def jacfwd(fun, argnum: int = 0):
     """Forward-mode Jacobian of ``fun`` w.r.t. a 1-D argument, column by column with
-    ``lax.map`` of ``jax.jvp`` (``jax.jacfwd`` vmaps its jvp, which an inner
-    ``vmap(out_axes=None)`` of the flow's solve path refuses)."""
+    ``lax.map`` of ``jax.jvp``: one column's memory at a time (``jax.jacfwd`` vmaps all the
+    columns of the replay at once)."""
     def jac(*args):
         p = jnp.asarray(args[argnum])
 
