@@ -47,6 +47,7 @@ KIND_DESCRIPTIONS = {
     "flow": "two-phase flow on a rigid pore network (jwet.flow.driver)",
     "simulation": "a coupled injection run: flow + grains (jwet run)",
     "checkpoint": "the restartable state of a coupled run (jwet run --restart)",
+    "sweep": "coupled runs over a (θ, φ0) grid, one group per member with run.h5's layout",
 }
 
 

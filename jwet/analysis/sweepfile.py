@@ -28,7 +28,6 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-import jwet
 
 _GROUPS = ("steps", "measures", "snapshots", "flow", "events", "grains")
 
@@ -145,9 +144,24 @@ class Sweep:
 
 
 def kind_of(path) -> str:
-    """The ``kind`` attribute of a jwet HDF5 file ("simulation", "sweep", …)."""
-    with h5py.File(path, "r") as f:
-        return str(_decode(f.attrs.get("kind", "")))
+    """The ``kind`` attribute of a jwet HDF5 file ("simulation", "sweep", …).
+
+    A missing, empty, damaged or non-HDF5 file raises :class:`jwet.validate.InputError`
+    with one line (the same checks as :func:`jwet.io.open_checked`)."""
+    from jwet.validate import InputError
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{str(p)!r} does not exist")
+    if p.is_dir():
+        raise InputError(f"{str(p)!r} is a folder, not a jwet run or sweep file")
+    if p.stat().st_size == 0 or not h5py.is_hdf5(p):
+        raise InputError(f"{str(p)!r} is not an HDF5 file (not a jwet run or sweep file)")
+    try:
+        with h5py.File(p, "r") as f:
+            return str(_decode(f.attrs.get("kind", "")))
+    except OSError as err:
+        raise InputError(f"{str(p)!r} is damaged (truncated or half-written?): {str(err).splitlines()[0]}") from None
 
 
 def load_sweep(path) -> Sweep:
@@ -209,8 +223,7 @@ def write_sweep(path, runs) -> Path:
         names = [_member_name(t, p, taken) for t, p in keys]
         tmp_out = path.with_suffix(path.suffix + ".tmp")
         with h5py.File(tmp_out, "w") as out:
-            out.attrs["kind"] = "sweep"
-            out.attrs["jwet_version"] = jwet.__version__
+            io.stamp(out, "sweep")
             out.attrs["n_members"] = len(files)
             out.attrs["axes"] = json.dumps(["contact_angle", "phi0"])
             out.attrs["member_names"] = json.dumps(names)
