@@ -4,7 +4,7 @@ A head-on Hertz collision of two paper grains (R = 150 µm, E* = 1e8 Pa, ρ = 10
 run at time steps from 0.002 T_R to beyond the stability limit, and a stiff one (approach
 speed 5 m/s, so the contact is stiffer) is added to locate the failure. For each Δt:
 the relative errors of the contact time t_c and the peak overlap δ_max against Hertz theory
-(MODEL_NOTES §2), the restitution (1 without damping), the steps per contact (the cost),
+(docs/model.md §R2.5), the restitution (1 without damping), the steps per contact (the cost),
 the largest ω Δt seen (the stability number that jwet checks, ω² = k/m_eff with the
 contact's tangent stiffness), and the error bits jwet raised.
 

@@ -1,7 +1,7 @@
 """Precision policy.
 
 jwet computes in float64 by default: a position near the rim (13 mm) resolves only
-0.93 nm in float32, about one quasi-static step (MODEL_NOTES §2). JAX computes in
+0.93 nm in float32, about one quasi-static step (docs/model.md §R2.4). JAX computes in
 float32 unless ``jax_enable_x64`` is on, and flipping that flag at import would change
 the behaviour of every other JAX code in the user's process, so jwet checks instead.
 """

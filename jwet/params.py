@@ -78,7 +78,7 @@ class GrainMaterial:
         """The same parameters as JAX arrays of ``dtype`` (default: JAX's float)."""
         return jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), self)
 
-    # Derived moduli, for two grains of the same material (MODEL_NOTES §2).
+    # Derived moduli, for two grains of the same material (docs/model.md §R2.1).
     @property
     def young_modulus(self):
         """E = 2G(1 + ν)."""
@@ -104,7 +104,7 @@ def stack(params_list):
 
 
 def rayleigh_time(radius: float, material: GrainMaterial) -> float:
-    """Rayleigh wave time T_R = π R √(ρ/G) / (0.1631 ν + 0.8766) [s] (MODEL_NOTES §2).
+    """Rayleigh wave time T_R = π R √(ρ/G) / (0.1631 ν + 0.8766) [s] (docs/model.md §R2.3).
 
     2.24 µs for R = 150 µm with the paper's material. The critical DEM time step of a
     Hertzian packing is a fraction of T_R of the smallest grain. For a batch of

@@ -1,4 +1,4 @@
-"""Forces of the pore fluid on the grains (MODEL_NOTES §6; Meng et al., Phys. Rev. Research 2, 022012 (2020)).
+"""Forces of the pore fluid on the grains (docs/model.md §R6.1; Meng et al., Phys. Rev. Research 2, 022012 (2020)).
 
 Pressure. A pore t (a triangle of the regular triangulation, :mod:`jwet.network.triangulate`)
 with pressure p_t wets the arc of each grain v inside it: the arc of the circle of

@@ -1,6 +1,6 @@
 """The hydromechanical coupling: fluid injection into a packing of moving grains.
 
-Meng, Primkulov, Yang, Kwok & Juanes, Phys. Rev. Research 2, 022012 (2020); MODEL_NOTES §6;
+Meng, Primkulov, Yang, Kwok & Juanes, Phys. Rev. Research 2, 022012 (2020); docs/model.md §R6;
 choices in docs/model.md §9 and docs/coupling.md.
 
 Quasi-static staggered scheme. One *coupling step* k:

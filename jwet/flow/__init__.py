@@ -1,4 +1,4 @@
-"""Two-phase flow on the pore network (MODEL_NOTES §4–5).
+"""Two-phase flow on the pore network (docs/model.md §R4–R5).
 
 * :mod:`.capillary`  Cieplak–Robbins thresholds (burst, touch, overlap), meniscus pressures;
 * :mod:`.pressure`   the pressure solve of the resistor–battery circuit (PCG, masks, errors);

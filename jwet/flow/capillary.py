@@ -29,7 +29,7 @@ Events (Cieplak & Robbins, PRL 60, 2042 (1988); PRB 41, 11508 (1990)):
   on disk j meet.
 
 A touch or overlap counts only if its point lies inside the defending pore, here the closed
-triangle of the three centres (MODEL_NOTES §5). Without that rule, near θ = 180° the arcs of a
+triangle of the three centres (docs/capillary.md, the “inside the defending pore” rule). Without that rule, near θ = 180° the arcs of a
 regular lattice (R/a = 0.3, θ = 170°) "overlap" behind their shared disk already at the
 receding limit κ_min = −1.26/a, instead of bursting at 4.95/a. With it, a further onset is
 the meeting point (or the arc's entry into disk k) crossing a triangle edge into the pore.
@@ -179,7 +179,7 @@ def receding_curvature(d, r_i, r_j, theta_deg):
 def burst_curvature_equal(w, radius, theta_deg):
     """Closed form for equal disks: κ_burst = 1/(R cos θ + √((w/2 + R)² − R² sin² θ)).
 
-    MODEL_NOTES §4; θ = 180° gives the classical 2/w. w = d − 2R is the throat width.
+    docs/capillary.md, “Equations”; θ = 180° gives the classical 2/w. w = d − 2R is the throat width.
     """
     c, s, _ = _trig(_f(theta_deg))
     w, radius = _f(w), _f(radius)
@@ -670,7 +670,7 @@ def _pore_core(cen, rad, tdeg, men):
 
 
 def pore_threshold(centres, radii, theta_deg, meniscus):
-    """Critical in-plane curvature κ_t of front pores (MODEL_NOTES §5), vectorised.
+    """Critical in-plane curvature κ_t of front pores (docs/model.md §R5.1), vectorised.
 
     κ_t = min over the events that would invade the pore: burst through each throat
     holding a meniscus, touch of that arc on the triangle's third disk, overlap of two
@@ -692,7 +692,7 @@ def pore_threshold(centres, radii, theta_deg, meniscus):
 
 
 def capacitor_volume(centres, radii, theta_deg, meniscus, kappa, h):
-    """v_c = h × Σ (area between each meniscus arc at κ and its chord) [m³] (MODEL_NOTES §5).
+    """v_c = h × Σ (area between each meniscus arc at κ and its chord) [m³] (docs/model.md §R5.2).
 
     Every meniscus of the pore is at the same curvature κ (one pressure); pass κ = κ_t for
     the volume at threshold. Signed like κ; clipping to a range of the pore volume is the
@@ -758,7 +758,7 @@ def inscribed_radius(centres, radii):
 
 
 # --------------------------------------------------------------------------------------
-# pressures (Primkulov et al., JFM 875 R4, 2019; MODEL_NOTES §4–5)
+# pressures (Primkulov et al., JFM 875 R4, 2019; docs/model.md §R4–R5)
 
 
 def pressure_jump(kappa, gamma, theta_deg, h):
@@ -781,6 +781,6 @@ def entry_pressure(kappa_t, gamma, theta_deg, h):
 
 def body_pressure(r_ins, gamma, theta_deg, h):
     """P_b = −γ cos θ (1/r_ins + 2/h) [Pa]: the θ-consistent pore-body (filling) pressure
-    of a pore whose largest inscribed circle has radius r_ins (MODEL_NOTES §5)."""
+    of a pore whose largest inscribed circle has radius r_ins (docs/model.md §R5.2)."""
     c, _, _ = _trig(_f(theta_deg))
     return -_f(gamma) * c * (1.0 / _f(r_ins) + 2.0 / _f(h))

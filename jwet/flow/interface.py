@@ -1,7 +1,7 @@
 """The moving-capacitor dynamics of the fluid–fluid interface on a pore network.
 
-Primkulov, Pahlavan, Fu, Zhao, MacMinn & Juanes, J. Fluid Mech. 875 R4 (2019); MODEL_NOTES
-§5; the choices are tabulated in docs/model.md §7 and explained in docs/interface.md.
+Primkulov, Pahlavan, Fu, Zhao, MacMinn & Juanes, J. Fluid Mech. 875 R4 (2019); docs/model.md
+§R5; the choices are tabulated in docs/model.md §7 and explained in docs/interface.md.
 
 Pores are DEFENDING, FRONT, INVADED or TRAPPED (:mod:`jwet.flow.trapping`). A front pore f
 holds invading volume v_f, 0 ≤ v_f ≤ V_f, behind the menisci in its throats to invaded
@@ -128,7 +128,7 @@ class FluidProperties:
 
 
 def paper_fluids(contact_angle, injection_rate=4.3e-11) -> FluidProperties:
-    """The paper's water (invading) and oil (defending), γ = 13 mN/m (MODEL_NOTES §1)."""
+    """The paper's water (invading) and oil (defending), γ = 13 mN/m (docs/model.md §R1)."""
     f = jnp.result_type(float)
     return FluidProperties(contact_angle=jnp.asarray(contact_angle, f),
                            surface_tension=jnp.asarray(13e-3, f),

@@ -1,6 +1,6 @@
 """The pressure solve on a padded pore network: the circuit of the moving-capacitor model.
 
-Primkulov et al., J. Fluid Mech. 875 R4 (2019); MODEL_NOTES §5. Nodes are the pores
+Primkulov et al., J. Fluid Mech. 875 R4 (2019); docs/model.md §R5.4. Nodes are the pores
 ``0 … P−1``, one inlet node ``P`` (the port, which takes the flux Q) and one outlet node
 ``P+1`` (the rim, Dirichlet p = 0). A throat t joins nodes a = conns[t, 0] and
 b = conns[t, 1] with conductance g_t ≥ 0 [m³/(Pa·s)] and may carry a pressure jump J_t

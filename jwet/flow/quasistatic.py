@@ -1,6 +1,6 @@
 """Quasi-static (Ca → 0) invasion on a rigid pack: the Cieplak–Robbins event rule.
 
-MODEL_NOTES §4: *the front advances where the threshold is lowest; an avalanche runs at
+docs/model.md §R4.3: *the front advances where the threshold is lowest; an avalanche runs at
 constant pressure.* This is invasion percolation with trapping (Wilkinson & Willemsen,
 J. Phys. A 16, 3365 (1983)) with the pore thresholds of Cieplak & Robbins (PRL 60, 2042
 (1988); PRB 41, 11508 (1990)): bursts, touches and overlaps of the menisci.
@@ -82,7 +82,7 @@ RUNNING, BREAKTHROUGH, NO_FRONT, MAX_STEPS = (int(_FS.RUNNING), int(_FS.BREAKTHR
                                               int(_FS.MAX_STEPS))
 STATUS_NAMES = {int(k): v for k, v in _STATUS_NAMES.items()}
 
-#: Surface tension of the paper's water–oil pair [N/m] (MODEL_NOTES §1).
+#: Surface tension of the paper's water–oil pair [N/m] (docs/model.md §R1).
 GAMMA = 13e-3
 
 _BITS = np.array([[(s >> m) & 1 for m in range(3)] for s in range(8)], bool)  # (8, 3)

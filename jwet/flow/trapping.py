@@ -1,6 +1,6 @@
 """Connected components of the padded pore graph, and trapping of the defending fluid.
 
-MODEL_NOTES §4–5: a defending cluster cut off from the outlet cannot be displaced. After
+docs/model.md §R4.3: a defending cluster cut off from the outlet cannot be displaced. After
 each change of pore state, the *defending graph* — defending and front pores, plus the
 outlet node, joined by the throats that carry defending fluid — is split into connected
 components; its pores outside the outlet's component are trapped (their front pores
@@ -123,7 +123,7 @@ def component_of(conns, n_nodes: int, node: int, *, throat_mask=None, node_mask=
 
 
 def defending_throats(pore_state, conns, n_pores: int, *, throat_mask=None) -> jax.Array:
-    """(T,) bool: the throats that carry defending fluid, by the rule of MODEL_NOTES §5.
+    """(T,) bool: the throats that carry defending fluid, by the rule of docs/model.md §R5.4.
 
     A throat carries defending fluid when both its ends are on the defending side: a
     defending or front pore, or the outlet node (node P+1). Throats between an invaded
@@ -141,7 +141,7 @@ def defending_throats(pore_state, conns, n_pores: int, *, throat_mask=None) -> j
 
 
 def mark_trapped(pore_state, conns, n_pores: int, *, defending_throat=None, throat_mask=None, pore_mask=None):
-    """Mark the defending clusters that do not reach the outlet as trapped (MODEL_NOTES §5).
+    """Mark the defending clusters that do not reach the outlet as trapped (docs/model.md §R4.3).
 
     The defending graph has the defending and front pores and the outlet node as nodes,
     and as edges the throats that carry defending fluid (``defending_throat``; default

@@ -7,7 +7,7 @@ the list is allocated once on the host from the densest member and rebuilt for e
 member at that capacity (``allocate`` is neither jittable nor vmappable).
 
 Under ``vmap`` jax-md's rebuild test (a ``lax.cond``) becomes a ``select`` and every step
-would rebuild every list (MODEL_NOTES §2: 103–124 ms instead of 0.2 ms per step for N =
+would rebuild every list (docs/model.md §R2.6: 103–124 ms instead of 0.2 ms per step for N =
 6480, batch 8). :func:`batch_step` therefore decides "rebuild?" once for the whole batch,
 outside the vmap, with a scalar predicate that keeps the ``cond`` a real branch; a member
 rebuilt before it needed it only sees its rows reordered (its history follows).

@@ -6,7 +6,7 @@ Normal force (Hertz), for an overlap δ = R_i + R_j − r > 0::
 
 It is evaluated as the radial derivative of jax-md's ``energy.soft_sphere`` with α = 5/2,
 which is this law when ε_ij = (4/3) E* √R*_ij σ_ij^{5/2} and σ_ij = R_i + R_j
-(MODEL_NOTES §2, checked to 6e-16).
+(docs/model.md §R2.1: equal to round-off).
 
 Tangential force (Mindlin, incremental, as PFC and LAMMPS ``tangential mindlin/force``)::
 
@@ -15,7 +15,7 @@ Tangential force (Mindlin, incremental, as PFC and LAMMPS ``tangential mindlin/f
 
 with the clipped value stored as history. In 2D the tangent space is one-dimensional,
 so the history is one scalar per contact, in the contact frame; it is zeroed when the
-contact opens. Conventions (LAMMPS, MODEL_NOTES §2): the relative tangential velocity uses
+contact opens. Conventions (LAMMPS; docs/model.md §R2.2): the relative tangential velocity uses
 the full radii, the torque lever is R − δ/2.
 
 Frame of a contact seen from grain i: n = (x_j − x_i)/r points from i to j and
@@ -35,7 +35,7 @@ import jax.numpy as jnp
 from jax_md import energy
 
 #: Hertz exponent of the soft-sphere energy, as an array: a Python float crashes inside
-#: ``soft_sphere`` (MODEL_NOTES §2, jax-md pitfalls).
+#: ``soft_sphere`` (docs/model.md §R2.1, jax-md pitfalls).
 HERTZ_ALPHA = 2.5
 
 

@@ -1,6 +1,6 @@
 """Grain dynamics: velocity Verlet with Cundall local damping, and quasi-static relaxation.
 
-One step (``fix nve/sphere`` of LAMMPS, half kicks; MODEL_NOTES §2)::
+One step (``fix nve/sphere`` of LAMMPS, half kicks; docs/model.md §R2.2)::
 
     v ← v + (Δt/2) F/m,  ω ← ω + (Δt/2) T/I            (F, T: damped forces of the last step)
     x ← x + Δt v,        θ ← θ + Δt ω
@@ -38,7 +38,7 @@ from jwet.grains.walls import wall_contacts
 from jwet.params import GrainMaterial, rayleigh_time
 
 #: Fraction of the Rayleigh time of the smallest grain used as the default time step
-#: (MODEL_NOTES §2: 0.2 T_R,min = 3.1e-7 s is stable for the paper's grains).
+#: (docs/model.md §R2.3: 0.2 T_R,min ≈ 3.4e-7 s is stable for the paper's grains).
 DEFAULT_DT_FRACTION = 0.2
 
 

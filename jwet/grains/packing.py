@@ -1,6 +1,6 @@
 """Disordered polydisperse packings of disks in the annulus at a prescribed φ0.
 
-Protocol (MODEL_NOTES §2: radius expansion from a dilute random placement, with damping,
+Protocol (docs/model.md §2, “Packings at φ0”: radius expansion from a dilute random placement, with damping,
 then exact rescaling):
 
 1. N = round(φ0 A_cell / E[π R²]) diameters are drawn from the scene's truncated normal

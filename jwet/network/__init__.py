@@ -1,4 +1,4 @@
-"""The pore network of a deforming packing (MODEL_NOTES §3; docs/network.md).
+"""The pore network of a deforming packing (docs/network.md; docs/model.md §R3).
 
 Layers, each one concept:
 

@@ -1,6 +1,6 @@
 """Throat conductance: the Hele-Shaw-like law with a floor aperture for touching beads.
 
-MODEL_NOTES §3: the grains are beads (d = 300 µm) in a gap h = 330 µm, so fluid passes
+docs/model.md §R3.1: the grains are beads (d = 300 µm) in a gap h = 330 µm, so fluid passes
 over and under them and the in-plane gap w between two disks is not the aperture that
 matters. Ca* = η Q R_out / (γ h d²) presumes a sheet transmissivity of order h d²; the
 rectangular-duct law h w³/(12 η L) makes the pack 10⁴ times less permeable than that and
@@ -16,7 +16,7 @@ at ``min_length``.
 The floor aperture stands for the lens-shaped opening above and below the equator of two
 touching spheres. Summing slot flow over the height, with two spheres of radius R in
 contact at mid-gap and the layers above and below the beads (|z| > R) counted as a slot
-one bead wide (2R), as in MODEL_NOTES §3:
+one bead wide (2R), as in docs/model.md §R3.2:
 
     ∫ width(z)³/12 dz = (2/3) R³ [h − (15π/8 − 4) R],  width(z) = 2R − 2√(R² − z²),
 
@@ -24,7 +24,7 @@ one bead wide (2R), as in MODEL_NOTES §3:
 
     w_floor = 8 R³ [h − (15π/8 − 4) R] / h³                                     (2)
 
-= 34.9 µm = 0.116 d for the paper's R = 150 µm, h = 330 µm (the notes' 1.0e-16 m⁴). For
+= 34.9 µm = 0.116 d for the paper's R = 150 µm, h = 330 µm (docs/model.md §R3.2: 1.04e-16 m⁴). For
 w > 0 the same sum (layers above and below still one bead wide) gives 1.46e-16 m⁴ at
 w = 45 µm, i.e. w_eq = 48.6 µm ≈ w: the law (1) follows the bead estimate within 25 %
 from touching grains to w = d/2 (ratios 0.81 to 1.23). The floor keeps touching

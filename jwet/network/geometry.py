@@ -1,6 +1,6 @@
 """Pore and throat geometry on a fixed topology, in pure JAX (jit, vmap, grad).
 
-Pore void area (MODEL_NOTES §3). For a pore triangle T with vertices v (grain radii R_v,
+Pore void area (docs/network.md, “Geometry on a fixed topology”). For a pore triangle T with vertices v (grain radii R_v,
 ghosts R = 0) and interior angles α_v,
 
     A_T = |T ∩ annulus| − Σ_v α_v R_v²/2 + Σ_v b_{v,T} − Σ_{e ⊂ ∂T} b_{opp(e)}

@@ -8,7 +8,7 @@ The network of N grains is the regular triangulation of V = N + 1 + M vertices:
 
 The ring is the convex hull of all vertices and its polygon contains the whole disk
 R ≤ R_out, so the triangles tile a region that contains the cell and every bit of void
-space of the annulus lies in a triangle (MODEL_NOTES §3). Euler's formula for a
+space of the annulus lies in a triangle (docs/network.md, “Vertices, pores and throats”). Euler's formula for a
 triangulation of V points with M on the hull fixes the sizes exactly:
 
     pores (triangles)        F = 2V − M − 2 = 2N + M

@@ -1,4 +1,4 @@
-"""Topology of the pore network: pores, throats, the inlet and the outlet (MODEL_NOTES §3).
+"""Topology of the pore network: pores, throats, the inlet and the outlet (docs/network.md, “Vertices, pores and throats”).
 
 Pores are the triangles of the regular triangulation (weights R², :mod:`.regular`) of the
 grain centres together with the ghost vertices of :mod:`.spec` (the port vertex at the

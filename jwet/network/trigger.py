@@ -17,7 +17,7 @@ longer join the grains whose gap actually constricts the flow. Three reasons, as
   w_open the smallest grain–grain width above the floor aperture at triangulation
   (``Topology.reference_open_width``; throats narrower than the floor conduct like
   touching ones), f = ``move_fraction`` (default 1/2). 2 max|Δx| bounds the change of
-  any gap. This is the skin criterion of MODEL_NOTES §3.
+  any gap. This is the skin criterion of docs/model.md §R3.4.
 * ``TRIGGER_NONREGULAR`` (4): an edge has become non-regular: the opposite vertex q of
   the neighbouring pore has negative power with respect to the orthogonal circle of the
   pore (u, v, p),

@@ -1,4 +1,4 @@
-"""Tests of jwet.coupling.fluid_forces: the pressure of the pore fluid on the grains (MODEL_NOTES §6).
+"""Tests of jwet.coupling.fluid_forces: the pressure of the pore fluid on the grains (docs/model.md §R6.1).
 
 Two kinds of network: a hand-built fan (one grain with six neighbours, six pores, and two
 padded pores), where the force has a closed form, and the real pipeline (the regular

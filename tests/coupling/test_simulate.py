@@ -73,7 +73,7 @@ def test_each_flow_advance_invades_one_pore(moving_run):
 
 
 def test_drainage_pushes_grains_and_compacts_the_loose_pack(moving_run):
-    """Regime I's start (MODEL_NOTES §6): at θ = 140° the invading pressure pushes the grains
+    """Regime I's start (docs/model.md §R6.3): at θ = 140° the invading pressure pushes the grains
     of the loose pack (φ0 = 0.68) outwards: the grain-free cavity grows beyond the port and
     φ outside it rises. Measured after 8 steps: cavity radius 0.50 → ~0.65 mm, φ +0.02."""
     res = moving_run

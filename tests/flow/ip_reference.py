@@ -14,7 +14,7 @@ invasion, and burst curvatures found by bisection of the arc-existence condition
 It mirrors the *choices* of jwet.flow.quasistatic (so that the orders can be compared):
 inlet pores enter at κ_in = 1/R_in; pore–pore throats between touching grains (w ≤ 0) at
 κ = 2/w_floor, and open ones between grains at min(κ_burst, 2/w_floor), w_floor the bead floor aperture 8R̄³[h − (15π/8 − 4)R̄]/h³ of the pair's mean
-radius R̄, clipped to h/2 (MODEL_NOTES §3, docs/network.md); ties go to the lowest pore id.
+radius R̄, clipped to h/2 (docs/network.md, “Conductance”); ties go to the lowest pore id.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""Capillary thresholds of the Cieplak–Robbins events (jwet.flow.capillary, MODEL_NOTES §4–5).
+"""Capillary thresholds of the Cieplak–Robbins events (jwet.flow.capillary, docs/model.md §R4–R5).
 
-Burst against the closed form and the checked table of MODEL_NOTES §4; touch and overlap
+Burst against the closed form and the table of docs/capillary.md, “Equations” (docs/model.md §R4.2); touch and overlap
 against an independent brute-force geometry (numpy, below): the arc is built from its
 definition (centre o at distances s_v from both disk centres, the meniscus circle cut by the
 two disks, the piece facing the defending pore kept), sampled densely, and the first
@@ -218,7 +218,7 @@ def random_pore(rng):
 # burst
 
 
-TABLE = {  # κ_burst·w/2 for R = 1 (MODEL_NOTES §4, checked)
+TABLE = {  # κ_burst·w/2 for R = 1 (docs/capillary.md, “Equations”; docs/model.md §R4.2)
     0.2: [1.000, 0.879, 0.561, 0.218, 0.085, 0.054],
     1.0: [1.000, 0.912, 0.690, 0.447, 0.290, 0.219],
 }
@@ -330,13 +330,13 @@ def test_segment_area_and_capacitor():
 
 
 # --------------------------------------------------------------------------------------
-# the false overlap of MODEL_NOTES §5
+# the false overlap of docs/capillary.md, the “inside the defending pore” rule
 
 
 def test_regular_lattice_false_overlap():
     """R/a = 0.3, θ = 170°: two arcs sharing a disk would 'overlap' behind it already at
     the receding limit κ_min = −1.26/a; inside the pore they never meet, and the pore bursts
-    at 4.95/a (MODEL_NOTES quotes 4.96; the closed form gives 4.9545)."""
+    at 4.95/a (the closed form gives 4.9545; docs/model.md §R4.2)."""
     R, th = 0.3, 170.0
     rads = np.full(3, R)
     kb = float(cap.burst_curvature(1.0, R, R, th))

@@ -68,7 +68,7 @@ def test_volume_conserved(ca05, theta):
     The increments of v are Δt × the meniscus fluxes of one solve, so the balance holds to
     the solve's residual: measured 2.6e-12 (140°) and 2.0e-13 (46°) at the end, at most
     1.9e-11 over the steps (the first steps, Q t smallest). 1e-9 leaves the ε/Ca growth of
-    MODEL_NOTES §5 room but would catch a lost pore volume (≳ 1e-3 of Q t here).
+    docs/model.md §R5.5 room but would catch a lost pore volume (≳ 1e-3 of Q t here).
     """
     res = ca05[theta]
     assert res.status == fi.BREAKTHROUGH, res.message

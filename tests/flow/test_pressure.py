@@ -1,4 +1,4 @@
-"""The pressure solve of the capacitor circuit (jwet.flow.pressure, MODEL_NOTES §5).
+"""The pressure solve of the capacitor circuit (jwet.flow.pressure, docs/model.md §R5.4).
 
 Reference: scipy.sparse.linalg.spsolve (SuperLU, direct) on the nodes connected to the
 outlet, assembled independently in flow_reference.py.
@@ -381,7 +381,7 @@ GAMMA, GAP, DIAMETER = 13e-3, 330e-6, 300e-6
 
 
 def test_single_phase_pressure_at_ca_half_is_capillary_sized(tiny_net):
-    # MODEL_NOTES §3: at Ca* = η Q R_out/(γ h d²) = 0.5 the viscous drop across the pack
+    # docs/model.md §R3.1: at Ca* = η Q R_out/(γ h d²) = 0.5 the viscous drop across the pack
     # must be of order γ/d (43 Pa), between 0.1 and 100 γ/d, with the network's
     # conductance law for the oil (η = 0.34 Pa·s). Measured (tiny scene, DEM packings of
     # seed 7): 0.98 γ/d at φ0 = 0.68, 1.14 γ/d at φ0 = 0.84.

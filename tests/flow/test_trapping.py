@@ -1,4 +1,4 @@
-"""Connected components and trapping (jwet.flow.trapping, MODEL_NOTES §4–5).
+"""Connected components and trapping (jwet.flow.trapping, docs/model.md §R4.3).
 
 Components against scipy.sparse.csgraph.connected_components (exact: integer labels);
 trapping on hand-made circuits whose answer is read off the drawing, and on the tiny

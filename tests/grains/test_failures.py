@@ -13,7 +13,7 @@ def test_time_step_past_critical_is_refused(tiny_packings):
     grains = p.grains()
     mat = GrainMaterial().as_arrays()
     crit = dyn.critical_time_step(grains, mat)
-    # the Rayleigh time of the smallest grain (MODEL_NOTES: 1.57 µs for R = 105 µm)
+    # the Rayleigh time of the smallest grain (docs/model.md §R2.3: 1.68 µs for R = 112.5 µm)
     assert 1.0e-6 < crit < 2.2e-6
     dyn.check_time_step(0.2 * crit, grains, mat)
     with pytest.raises(ValueError, match="Rayleigh time"):

@@ -1,4 +1,4 @@
-"""Analytic Hertz collision: contact time, peak overlap and restitution (MODEL_NOTES §2).
+"""Analytic Hertz collision: contact time, peak overlap and restitution (docs/model.md §R2.5).
 
 Head-on impact of two equal beads (R = 150 µm, ρ = 1040 kg/m³, E* = 1e8 Pa) at 0.2 m/s:
 t_c = 2.868 (m*²/(R* E*² v))^{1/5} = 9.309 µs and δ_max = (15 m* v² / (16 E* √R*))^{2/5}

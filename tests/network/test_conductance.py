@@ -27,7 +27,7 @@ def _bead_integral(r, h, w):
 
 def test_floor_aperture_is_the_touching_bead_lens():
     # Eq. (2) of conductance.py in closed form against direct quadrature of the slot-flow
-    # integral for touching spheres (the notes' 1.0e-16 m⁴ for R = 150 µm, h = 330 µm),
+    # integral for touching spheres (docs/model.md §R3.2: 1.04e-16 m⁴ for R = 150 µm, h = 330 µm),
     # and for other sizes. Both are exact, so 1e-10.
     for r, h in [(150e-6, 330e-6), (120e-6, 330e-6), (100e-6, 250e-6)]:
         w_floor = 12 * _bead_integral(r, h, 0.0) / h**3
@@ -75,7 +75,7 @@ def test_network_conductances_by_hand(dense):
 
 
 def test_single_phase_pressure_is_capillary_scale(dense):
-    # MODEL_NOTES §3: at the paper's rate (Q = 4.3e-11 m³/s, oil) the single-phase inlet
+    # docs/model.md §R3.1: at the paper's rate (Q = 4.3e-11 m³/s, oil) the single-phase inlet
     # pressure of the Hele-Shaw-like law must be of order γ/d (Ca* = 0.5: capillarity
     # governs), and the rectangular-duct law h w³/(12 η L)(1 − 0.63 w/h) is ~10⁴ times
     # stiffer. Range [0.05, 20] γ/d in this small cell (R_out = 2.5 mm, so the log factor

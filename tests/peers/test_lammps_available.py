@@ -2,7 +2,7 @@
 
 Runs the head-on reference collision (two grains R = 150 um, sphere mass, E* = 1e8 Pa, relative
 approach speed 0.2 m/s, no damping) through LAMMPS and checks the contact time and the maximum
-overlap against the analytic Hertz values of MODEL_NOTES section 2: 9.309 us and 0.6326 um.
+overlap against the analytic Hertz values of docs/model.md §R2.5: 9.309 us and 0.6326 um.
 
 Run with ``pytest -m peers tests/peers``; skipped when ``lammps`` cannot be imported.
 """

@@ -64,7 +64,7 @@ CASES = {
     "spin": dict(r1=150e-6, r2=120e-6, v_normal=0.2, v_tangential=0.0, omega1=500.0),
 }
 
-# Analytic values quoted in /work/shared/MODEL_NOTES.md section 2 for the head-on case.
+# Analytic values quoted in docs/model.md §R2.5 for the head-on case.
 QUOTED_TC = 9.309e-6
 QUOTED_DELTA_MAX = 0.6326e-6
 
