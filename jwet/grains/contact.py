@@ -80,27 +80,14 @@ def coulomb_clip(tangential_force, normal_force, friction):
     return jnp.clip(tangential_force, -limit, limit)
 
 
-def coulomb_smooth(tangential_force, normal_force, friction):
-    """A smooth Coulomb cone: F_t = t / (1 + (t/L)⁴)^{1/4}, L = μ F_n (→ clip as |t| ≫ L or ≪ L).
-
-    0.84 L at t = L, within 1 % of the clip for |t| < 0.5 L or |t| > 3 L. Used by the
-    Newton solve of the overdamped grains (:mod:`jwet.grains.mobility`), where the kink of
-    the clip makes the iteration chatter between stick and slip.
-    """
-    limit = friction * jnp.maximum(normal_force, 0.0)
-    safe = jnp.where(limit > 0, limit, 1.0)
-    q = (tangential_force / safe) ** 4
-    return jnp.where(limit > 0, tangential_force / jnp.sqrt(jnp.sqrt(1.0 + q)), 0.0)
-
-
-def mindlin_update(history, tangential_velocity, stiffness, dt, normal_force, friction, smooth: bool = False):
+def mindlin_update(history, tangential_velocity, stiffness, dt, normal_force, friction):
     """One incremental Mindlin step: F_t = clip(F_t,old − k_t v_t Δt, ±μF_n).
 
     Returns the new tangential force, which is also the history to store.
     ``dt = 0`` evaluates the force of the stored history without advancing it.
     """
     trial = history - stiffness * tangential_velocity * dt
-    return (coulomb_smooth if smooth else coulomb_clip)(trial, normal_force, friction)
+    return coulomb_clip(trial, normal_force, friction)
 
 
 def pair_contacts(
@@ -118,7 +105,6 @@ def pair_contacts(
     effective_shear,
     friction,
     dt,
-    smooth_friction: bool = False,
 ):
     """Forces of contact between grain i and neighbour j, on i, for arrays of pairs.
 
@@ -147,7 +133,7 @@ def pair_contacts(
 
     v_t = jnp.sum((velocity_i - velocity_j) * tangent, axis=-1) + spin_i * radius_i + spin_j * radius_j
     k_t = mindlin_stiffness(effective_shear, reduced, overlap_c)
-    ft = mindlin_update(history, v_t, k_t, dt, fn, friction, smooth_friction)
+    ft = mindlin_update(history, v_t, k_t, dt, fn, friction)
     ft = jnp.where(in_contact, ft, 0.0)
 
     force = -fn[..., None] * normal + ft[..., None] * tangent

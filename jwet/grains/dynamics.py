@@ -107,8 +107,7 @@ def check_time_step(dt: float, grains: Grains, material: GrainMaterial) -> None:
 
 # --------------------------------------------------------------------------- forces
 def evaluate(dem: DEM, position, velocity, spin, pair_history, wall_history, neighbors,
-             grains: Grains, material: GrainMaterial, dt, external_force=None, external_torque=None,
-             smooth_friction: bool = False):
+             grains: Grains, material: GrainMaterial, dt, external_force=None, external_torque=None):
     """All contact and wall forces at one configuration (pure).
 
     Returns ``(force, torque, pairs, walls)``: the undamped total force (N, 2) and torque
@@ -127,11 +126,10 @@ def evaluate(dem: DEM, position, velocity, spin, pair_history, wall_history, nei
     pairs = pair_contacts(
         position[:, None, :], position[j], velocity[:, None, :], velocity[j],
         spin[:, None], spin[j], radius[:, None], radius[j],
-        pair_history, valid, e_star, g_star, material.friction, dt, smooth_friction,
+        pair_history, valid, e_star, g_star, material.friction, dt,
     )
     walls = wall_contacts(position, velocity, spin, radius, grains.active, wall_history,
-                          dem.inner_radius, dem.outer_radius, e_star, g_star, material.friction, dt,
-                          smooth_friction)
+                          dem.inner_radius, dem.outer_radius, e_star, g_star, material.friction, dt)
     force = pairs["force"].sum(axis=1) + walls["force"].sum(axis=1)
     torque = pairs["torque"].sum(axis=1) + walls["torque"].sum(axis=1)
     if external_force is not None:

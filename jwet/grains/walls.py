@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jwet.grains.contact import coulomb_clip, coulomb_smooth, hertz_normal_force, mindlin_stiffness, safe_norm
+from jwet.grains.contact import coulomb_clip, hertz_normal_force, mindlin_stiffness, safe_norm
 
 INNER, OUTER = 0, 1
 
 
 def wall_contacts(position, velocity, spin, radius, active, history, inner_radius, outer_radius,
-                  effective_young, effective_shear, friction, dt, smooth_friction: bool = False):
+                  effective_young, effective_shear, friction, dt):
     """Forces of the inner and outer walls on every grain.
 
     Args:
@@ -59,7 +59,7 @@ def wall_contacts(position, velocity, spin, radius, active, history, inner_radiu
 
     v_t = jnp.sum(velocity[:, None, :] * tangent, axis=-1) + (spin * radius)[:, None]
     k_t = mindlin_stiffness(effective_shear, reduced, overlap)
-    ft = (coulomb_smooth if smooth_friction else coulomb_clip)(history - k_t * v_t * dt, fn, friction)
+    ft = coulomb_clip(history - k_t * v_t * dt, fn, friction)
     ft = jnp.where(in_contact, ft, 0.0)
 
     force = -fn[..., None] * normal + ft[..., None] * tangent
