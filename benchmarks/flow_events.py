@@ -101,13 +101,97 @@ def dynamic_side(pk, theta, n_steps):
     for _ in range(5):
         jax.block_until_ready(adv(st, 1e-3))
     t_solve = (time.perf_counter() - t0) / 5
+    circuit = circuit_solves(net, tables, fluid, st)
     return {"capillary_number": 0.5, "tables_first_call_s": t_tables_first, "tables_s": t_tables,
             "compile_plus_8_steps_s": t_first, "steps_timed": steps, "run_s": t_run,
             "breakpoints_per_s": steps / t_run, "solves_per_breakpoint": solves / max(steps, 1),
             "s_per_solve_in_run": t_run / max(solves, 1), "one_fixed_step_solve_s": t_solve,
             "table_us_per_pore_row": 1e6 * t_tables / net.n_pores,
             "solver": fi.FlowOptions().solver.resolved_method(),
-            "n_invaded_after": int(st.n_invaded), "status": fi.STATUS_NAMES[int(st.status)]}
+            "n_invaded_after": int(st.n_invaded), "status": fi.STATUS_NAMES[int(st.status)],
+            "circuit_solve": circuit}
+
+
+def circuit_solves(net, tables, fluid, st, dt=1e-3, repeat=5):
+    """One solve of the dynamics' circuit (2P + 2 nodes) in the state ``st``, per solver
+    path, interleaved with scipy's spsolve of the same matrix in each round (medians):
+    the direct solve with the step's kept pattern (what the breakpoint search does), with
+    the pattern built in the call, and the CG path of the flow's defaults."""
+    import dataclasses
+    import statistics
+
+    import jax.numpy as jnp
+    import scipy.sparse as sps
+    import scipy.sparse.linalg as spl
+
+    from jwet.flow import circuit as ci
+    from jwet.flow import interface as fi
+    from jwet.flow import pressure as ps
+
+    opts = fi.FlowOptions()
+    p = net.n_pores
+    spec = ps.CircuitSpec(2 * p)
+    laws = fi.pore_laws(tables, st, net)
+    roles = fi._throat_roles(net, st)
+    sysm = jax.jit(lambda: ci.circuit_system(net, laws, fluid, st, dt, st.pinned, opts, roles))()
+    t0 = time.perf_counter()
+    pattern = jax.block_until_ready(jax.jit(lambda: ci.circuit_pattern(net, laws, st, opts, roles))())
+    t_pattern = time.perf_counter() - t0
+
+    def make(method, kept):
+        o = dataclasses.replace(opts, solver=dataclasses.replace(opts.solver, method=method))
+        solver, agg = ci.circuit_solver(net, o)
+        f = jax.jit(lambda pat: ps.solve_pressure(sysm.conns, sysm.conductance, spec, throat_mask=sysm.throat_mask,
+                                                  node_mask=sysm.node_mask, sources=sysm.sources,
+                                                  inlet_rate=fluid.injection_rate, jumps=sysm.jumps,
+                                                  aggregates=agg, options=solver, pattern=pat))
+        return (lambda: f(pattern)) if kept else (lambda: f(None))
+
+    paths = {"direct, kept pattern": make("direct", True), "direct, pattern per call": make("direct", False),
+             "cg (flow defaults)": make("cg", False)}
+    ref = jax.block_until_ready(paths["direct, kept pattern"]())
+    free = np.asarray(ref.solved)
+    idx = np.flatnonzero(free)
+    c = np.asarray(sysm.conns)
+    act = np.asarray(ref.active_throats)
+    g = np.where(act, np.asarray(sysm.conductance), 0.0)
+    gj = g * np.where(act, np.asarray(sysm.jumps), 0.0)
+    n = spec.n_nodes
+    b = np.asarray(sysm.sources, float).copy()
+    b[spec.inlet_node] += float(fluid.injection_rate)
+    np.add.at(b, c[act, 0], gj[act])
+    np.add.at(b, c[act, 1], -gj[act])
+
+    def scipy_solve():
+        ca, cb = c[act], g[act]
+        adj = sps.coo_matrix((np.r_[cb, cb], (np.r_[ca[:, 0], ca[:, 1]], np.r_[ca[:, 1], ca[:, 0]])),
+                             shape=(n, n)).tocsr()
+        lap = (sps.diags(np.asarray(adj.sum(1)).ravel()) - adj).tocsc()
+        return spl.spsolve(lap[idx][:, idx], b[idx])
+
+    x_ref = scipy_solve()
+    out = {}
+    for name, fn in paths.items():
+        t0 = time.perf_counter()
+        sol = jax.block_until_ready(fn())
+        out[name] = {"first_call_s": time.perf_counter() - t0, "error": int(sol.error),
+                     "max_rel_diff_vs_spsolve": float(np.abs(np.asarray(sol.pressure)[idx] - x_ref).max()
+                                                      / np.abs(x_ref).max())}
+    times = {k: [] for k in [*paths, "scipy spsolve"]}
+    for _ in range(repeat):
+        for name, fn in paths.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            times[name].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        scipy_solve()
+        times["scipy spsolve"].append(time.perf_counter() - t0)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    for name in paths:
+        out[name]["solve_ms"] = 1e3 * med[name]
+        out[name]["ratio_to_spsolve"] = med[name] / med["scipy spsolve"]
+    return {"n_nodes": n, "n_solved": int(free.sum()), "dt_s": dt, "pattern_first_call_s": t_pattern,
+            "spsolve_ms": 1e3 * med["scipy spsolve"], "paths": out, "repeat": repeat}
 
 
 def main():
@@ -137,6 +221,7 @@ def main():
     topo = triangulate(pk.positions, pk.radii, spec)
     geom = network_geometry(topo, pk.positions, pk.radii, spec)
     net = rigid_network.invasion_network(topo, geom, pk.positions, pk.radii, spec)
+    load0 = list(os.getloadavg())
     res = {"scene": pk.scene.name, "packing": path.name, "n_grains": len(pk.radii),
            "n_pores": int(np.asarray(topo.pore_mask).sum()), "theta_deg": theta, "events": "burst",
            "platform": platform.platform(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
@@ -202,6 +287,9 @@ def main():
             }
     if args.dynamic_steps > 0:
         res["dynamic"] = dynamic_side(pk, theta, args.dynamic_steps)
+    res["load_average_before_after"] = [load0, list(os.getloadavg())]
+    res["command"] = "python benchmarks/flow_events.py " + " ".join(sys.argv[1:])
+    res["gpu"] = "not measured: no GPU was available to this session"
     out = HERE / "results" / "flow_events.json"
     out.write_text(json.dumps(res, indent=2))
     print(json.dumps(res, indent=2))

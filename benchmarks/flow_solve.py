@@ -14,7 +14,9 @@ with ``scipy.sparse.linalg.spsolve`` in each round: the jitted ``solve_pressure`
 solver path (the KLU direct solve, the default on CPU; Jacobi-CG with the scatter and the
 gathered operator, warm-started from the solution of 1 % perturbed conductances, and with
 the two-level preconditioner on a 16² grid); each path's agreement with spsolve; KLU's
-pieces (analysis, analysis + factorisation + solve, a solve with a kept factorisation);
+pieces (analysis, analysis + factorisation + solve, factorisation + solve with a kept analysis, the
+pattern of ``jwet.flow.pressure.direct_pattern`` and a solve with a kept factorisation); the direct
+path also with a kept pattern (its sort and analysis once per topology, as the dynamics does per step);
 the gradient of the inlet pressure w.r.t. all conductances through the direct solve;
 connected components and ``mark_trapped`` on the network. CPU timings on
 this machine (2 cores shared with other jobs: the two-level timings, which use a
@@ -75,6 +77,9 @@ def paper_packing(phi=0.84, seed=0):
     return scene, pos, radii
 
 
+LOAD0 = list(os.getloadavg())
+
+
 def run(repeat):
     scene, pos, radii = paper_packing()
     spec = network_spec(scene, len(radii))
@@ -88,9 +93,15 @@ def run(repeat):
     coords = jnp.concatenate([geom.pore_coords, jnp.zeros((2, 2))])
     agg16 = pr.grid_aggregates(coords, 16, scene.outer_radius)
 
-    def solve(gg, opt, x0=None, agg=None):
+    def solve(gg, opt, x0=None, agg=None, pattern=None):
         return pr.solve_pressure(conns, gg, cs, throat_mask=tmask, node_mask=node_mask, inlet_rate=Q_PAPER,
-                                 initial_guess=x0, aggregates=agg, options=opt)
+                                 initial_guess=x0, aggregates=agg, options=opt, pattern=pattern)
+
+    # the direct solve's pattern (sort + KLU analysis), built once per topology
+    pattern_fn = jax.jit(lambda: pr.direct_pattern(conns, cs))
+    t = time.perf_counter()
+    kept = jax.block_until_ready(pattern_fn())
+    pattern_first = time.perf_counter() - t
 
     # scipy reference (assembly + spsolve on the solved nodes), timed in the same process
     ref = solve(g, pr.SolverOptions(method="direct"))
@@ -111,6 +122,7 @@ def run(repeat):
     g2 = g * (1.0 + 0.01 * jax.random.uniform(jax.random.PRNGKey(0), g.shape, minval=-1.0, maxval=1.0))
     paths = {
         "direct (KLU, analyse+factor+solve per call)": dict(opt=pr.SolverOptions(method="direct")),
+        "direct, kept pattern (factor+solve per call)": dict(opt=pr.SolverOptions(method="direct"), pattern=kept),
         "cg jacobi (scatter)": dict(opt=pr.SolverOptions(method="cg")),
         "cg jacobi (gathered, max_degree 8)": dict(opt=pr.SolverOptions(method="cg", max_degree=8)),
         "cg jacobi warm start (1% perturbed g)": dict(opt=pr.SolverOptions(method="cg"), warm=True),
@@ -121,7 +133,7 @@ def run(repeat):
     for name, cfg in paths.items():
         x0 = ref.pressure if cfg.get("warm") else None
         gg_ = g2 if cfg.get("warm") else g
-        fn = (lambda gg_=gg_, cfg=cfg, x0=x0: solve(gg_, cfg["opt"], x0, cfg.get("agg")))
+        fn = (lambda gg_=gg_, cfg=cfg, x0=x0: solve(gg_, cfg["opt"], x0, cfg.get("agg"), cfg.get("pattern")))
         t = time.perf_counter()
         sol = jax.block_until_ready(fn())
         first = time.perf_counter() - t
@@ -161,7 +173,11 @@ def run(repeat):
     rhs = jnp.zeros(ai.shape[0] - 2 * a.shape[0]).at[cs.inlet_node].set(Q_PAPER)
     sym = klujax.analyze(ai, aj, rhs.shape[0])
     num = klujax.factor(ai, aj, ax, sym)
+    bind = jax.jit(dr._bind_solve)
     pieces = {"analyse": lambda: klujax.analyze(ai, aj, rhs.shape[0]),
+              "factor+solve with a kept analysis (jwet.flow.direct)": lambda: bind(ai, aj, ax[None], rhs[None],
+                                                                                    kept.symbolic),
+              "pattern (sort + analyse, once per topology)": pattern_fn,
               "analyse+factor+solve (klujax.solve)": lambda: jax.jit(klujax.solve)(ai, aj, ax, rhs),
               "solve with a kept factor": lambda: klujax.solve_with_numeric(num, rhs, sym)}
     klu = {}
@@ -189,14 +205,16 @@ def run(repeat):
         "n_throats": int(topo.n_throats), "n_nodes_padded": n, "throat_capacity": int(conns.shape[0]),
         "paths": out,
         "spsolve_ms": round(1e3 * med["scipy spsolve"], 3),
-        "klu_pieces": klu,
+        "klu_pieces": klu, "pattern_first_call_s": round(pattern_first, 3),
+        "load_average_before_after": [LOAD0, list(os.getloadavg())],
         "grad_inlet_pressure_direct_ms": round(1e3 * t_grad, 3), "grad_first_call_s": round(grad_first, 3),
         "components_ms": round(1e3 * t_comp, 3), "components_sweeps": int(comp.iterations),
         "n_components": int(comp.n_components),
         "mark_trapped_ms": round(1e3 * t_trap, 3), "trapped_pores_30pct_random": int((trapped == tr.TRAPPED).sum()),
         "inlet_pressure_gamma_over_d_at_paper_q": float(ref.pressure[cs.inlet_node]) / (13e-3 / scene.mean_diameter),
         "note": ("medians of interleaved repeats (every path and spsolve in each round); the 2-core machine was "
-                 "shared with other jobs (load 5-14), so absolute times are inflated and noisy, ratios less so"),
+                 "shared with other jobs (load in load_average_before_after), so absolute times are inflated and "
+                 "noisy, ratios less so"),
         "device": jax.default_backend(), "cpu_count": os.cpu_count(), "platform": platform.platform(),
         "jax": jax.__version__, "gpu": "not measured: no GPU was available to this session",
         "dtype": "float64", "repeat": repeat, "command": "python benchmarks/flow_solve.py",

@@ -20,14 +20,19 @@ values, so members of a ``vmap`` that share the lane ids share one pattern (kluj
 their factorisations); members whose ids differ are solved one after the other
 (``lax.map``, :func:`solve_sparse`'s batching rule).
 
-The pattern is analysed by KLU in the same call as the factorisation: measured at the
-paper scene (13 240 nodes, benchmarks/flow_solve.py) the analysis is about a fifth of a
-solve, and the circuit's pattern changes with the front at every step.
+Pattern once, values per solve. Everything that depends on the lane ids only — the sort,
+the groups of repeated lanes, the dummy positions and KLU's symbolic analysis (block
+triangular form, AMD ordering) — is a :class:`Pattern`, built once by :func:`pattern` and
+reused by every :func:`solve_sparse` on the same ids: the dynamics builds one per step (its
+circuit's lanes are fixed between events, only the values change with Δt and pinning), so
+a solve is a gather, a segment sum, KLU's numeric factorisation and its triangular solves.
+The symbolic handle lives in XLA buffers as an integer (klujax frees it with its owner).
 """
 
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -51,6 +56,66 @@ def n_dummy(n_lanes: int) -> int:
     return _dummy_block(int(n_lanes))[0]
 
 
+class Pattern(NamedTuple):
+    """What :func:`assemble` and KLU need of the lane ids (a pytree of arrays; jittable).
+
+    order: (M + n,) the sort of the keys (lanes, then the diagonal); real: (M + n,) bool,
+    sorted entries of a valid lane or the diagonal; first: (M + n,) bool, the first of
+    each group of equal keys; group: (M + n,) its group; ai, aj: (M + n + D,) int32 the
+    unique positions (dummies included); symbolic: () uint64, KLU's analysis of (ai, aj)."""
+
+    order: jax.Array
+    real: jax.Array
+    first: jax.Array
+    group: jax.Array
+    ai: jax.Array
+    aj: jax.Array
+    symbolic: jax.Array
+
+
+def _positions(rows, cols, n):
+    """(order, real, first, group, ai, aj) of the lanes: see :func:`assemble`."""
+    m = rows.shape[0]
+    d, iu, ju = _dummy_block(m)
+    r = rows.astype(jnp.int64)
+    c = cols.astype(jnp.int64)
+    valid = (r != c) & (r >= 0) & (r < n) & (c >= 0) & (c < n)
+    big = jnp.int64(n) * n
+    ids = jnp.arange(n, dtype=jnp.int64)
+    # column-major keys (KLU's fill-reducing ordering, hence its speed, depends on the
+    # order of the entries: sorted columns factorise about twice as fast here)
+    key = jnp.concatenate([jnp.where(valid, c * n + r, big), ids * n + ids])
+    order = jnp.argsort(key)
+    ks = key[order]
+    real = ks < big
+    first = real & jnp.concatenate([jnp.ones(1, bool), ks[1:] != ks[:-1]])
+    mm = m + n
+    group = jnp.clip(jnp.cumsum(first) - 1, 0, mm - 1)
+    k = jnp.clip(jnp.cumsum(~first) - 1, 0, m - 1)    # rank among the moved lanes
+    ai = jnp.where(first, ks % n, n + jnp.asarray(iu)[k]).astype(jnp.int32)
+    aj = jnp.where(first, ks // n, n + jnp.asarray(ju)[k]).astype(jnp.int32)
+    dummy = jnp.arange(n, n + d, dtype=jnp.int32)
+    return (order.astype(jnp.int32), real, first, group.astype(jnp.int32), jnp.concatenate([ai, dummy]),
+            jnp.concatenate([aj, dummy]))
+
+
+def _values(order, real, first, group, values, diagonal):
+    """Ax of the (n + D) system for the lanes' values (a gather and a sorted segment sum)."""
+    n = diagonal.shape[0]
+    mm = order.shape[0]
+    d = n_dummy(mm - n)
+    vs = jnp.concatenate([values, diagonal])[order]
+    summed = jax.ops.segment_sum(jnp.where(real, vs, 0.0), group, num_segments=mm, indices_are_sorted=True)
+    val = jnp.where(first, summed[group], 0.0)
+    return jnp.concatenate([val, jnp.ones(d, diagonal.dtype)])
+
+
+def _masked(rows, cols, values, n):
+    """The lane values with invalid lanes (self-loops, ids out of range) set to 0."""
+    valid = (rows != cols) & (rows >= 0) & (rows < n) & (cols >= 0) & (cols < n)
+    return jnp.where(valid, values, 0.0)
+
+
 def assemble(rows, cols, values, diagonal):
     """Coordinate entries (Ai, Aj, Ax) of the (n + D) system with unique positions.
 
@@ -63,59 +128,76 @@ def assemble(rows, cols, values, diagonal):
       (Ai, Aj, Ax): (M + n + D,) int32, int32, float.
     """
     n = diagonal.shape[0]
-    m = rows.shape[0]
-    d, iu, ju = _dummy_block(m)
-    r = rows.astype(jnp.int64)
-    c = cols.astype(jnp.int64)
-    valid = (r != c) & (r >= 0) & (r < n) & (c >= 0) & (c < n)
-    big = jnp.int64(n) * n
-    ids = jnp.arange(n, dtype=jnp.int64)
-    # column-major keys (KLU's fill-reducing ordering, hence its speed, depends on the
-    # order of the entries: sorted columns factorise about twice as fast here)
-    key = jnp.concatenate([jnp.where(valid, c * n + r, big), ids * n + ids])
-    val_in = jnp.concatenate([jnp.where(valid, values, 0.0), diagonal])
-    order = jnp.argsort(key)
-    ks = key[order]
-    vs = val_in[order]
-    real = ks < big
-    first = real & jnp.concatenate([jnp.ones(1, bool), ks[1:] != ks[:-1]])
-    mm = m + n
-    group = jnp.clip(jnp.cumsum(first) - 1, 0, mm - 1)
-    summed = jax.ops.segment_sum(jnp.where(real, vs, 0.0), group, num_segments=mm)
-    val = jnp.where(first, summed[group], 0.0)
-    k = jnp.clip(jnp.cumsum(~first) - 1, 0, m - 1)    # rank among the moved lanes
-    ai = jnp.where(first, ks % n, n + jnp.asarray(iu)[k]).astype(jnp.int32)
-    aj = jnp.where(first, ks // n, n + jnp.asarray(ju)[k]).astype(jnp.int32)
-    dummy = jnp.arange(n, n + d, dtype=jnp.int32)
-    ax = jnp.concatenate([val, jnp.ones(d, diagonal.dtype)])
-    return jnp.concatenate([ai, dummy]), jnp.concatenate([aj, dummy]), ax
+    order, real, first, group, ai, aj = _positions(rows, cols, n)
+    return ai, aj, _values(order, real, first, group, _masked(rows, cols, values, n), diagonal)
+
+
+@functools.lru_cache(maxsize=None)
+def _symbolic_fn(n_col: int):
+    """KLU's analysis of a pattern of ``n_col`` unknowns; under ``vmap`` one per member."""
+
+    @jax.custom_batching.custom_vmap
+    def analyse(ai, aj):
+        return klujax.analyze(ai, aj, n_col)
+
+    @analyse.def_vmap
+    def _analyse_vmap(axis_size, in_batched, ai, aj):
+        bi, bj = in_batched
+        if not (bi or bj):
+            return analyse(ai, aj), False
+        ai = ai if bi else jnp.broadcast_to(ai, (axis_size,) + ai.shape)
+        aj = aj if bj else jnp.broadcast_to(aj, (axis_size,) + aj.shape)
+        return jax.lax.map(lambda t: analyse(*t), (ai, aj)), True
+
+    return analyse
+
+
+def pattern(rows, cols, n: int) -> Pattern:
+    """The :class:`Pattern` of the lanes (rows, cols) on ``n`` nodes: the sort and KLU's
+    symbolic analysis, once per topology (the values may change, the ids may not)."""
+    order, real, first, group, ai, aj = _positions(rows, cols, n)
+    sym = _symbolic_fn(n + n_dummy(rows.shape[0]))(ai, aj)
+    return Pattern(order=order, real=real, first=first, group=group, ai=ai, aj=aj, symbolic=sym)
+
+
+def _bind_solve(ai, aj, ax, b, sym):
+    """KLU numeric factorisation + solve with a kept analysis; ax (L, nnz), b (L, n) for L
+    matrices of one pattern. The entries are already unique (no re-sort, unlike
+    ``klujax.solve_with_symbol``)."""
+    x = klujax.solve_with_symbol_f64.bind(ai, aj, ax.astype(jnp.float64), b.astype(jnp.float64)[:, :, None],
+                                          sym.astype(jnp.uint64))
+    return x.reshape(b.shape)
 
 
 @jax.custom_batching.custom_vmap
-def _klu_solve(ai, aj, ax, b):
-    return klujax.solve(ai, aj, ax, b)
+def _klu_solve(ai, aj, ax, b, sym):
+    return _bind_solve(ai, aj, ax[None], b[None], sym)[0]
 
 
 @_klu_solve.def_vmap
-def _klu_solve_vmap(axis_size, in_batched, ai, aj, ax, b):
-    bi, bj, bx, bb = in_batched
+def _klu_solve_vmap(axis_size, in_batched, ai, aj, ax, b, sym):
+    bi, bj, bx, bb, bs = in_batched
     bcast = lambda x, f: x if f else jnp.broadcast_to(x, (axis_size,) + x.shape)  # noqa: E731
-    if not (bi or bj):
-        # one pattern: klujax factorises the members' matrices in one call
-        x = klujax.solve(ai, aj, bcast(ax, bx), bcast(b, bb)[:, :, None])
-        return x[:, :, 0], True
-    out = jax.lax.map(lambda t: _klu_solve(*t), (bcast(ai, bi), bcast(aj, bj), bcast(ax, bx), bcast(b, bb)))
+    if not (bi or bj or bs):
+        # one pattern: KLU factorises the members' matrices in one call
+        return _bind_solve(ai, aj, bcast(ax, bx), bcast(b, bb), sym), True
+    out = jax.lax.map(lambda t: _klu_solve(*t),
+                      (bcast(ai, bi), bcast(aj, bj), bcast(ax, bx), bcast(b, bb), bcast(sym, bs)))
     return out, True
 
 
-def solve_sparse(rows, cols, values, diagonal, rhs):
+def solve_sparse(rows, cols, values, diagonal, rhs, pat: Pattern | None = None):
     """x of A x = rhs, A the (n × n) matrix of :func:`assemble`'s entries (forward only).
 
-    Not differentiable itself: callers wrap it in ``lax.custom_linear_solve`` (implicit
-    differentiation with the same operator). Under ``vmap`` see the module docstring.
+    ``pat``: the :class:`Pattern` of (rows, cols) on n = len(diagonal) nodes, kept from an
+    earlier call on the same ids (None: built here). Not differentiable itself: callers
+    wrap it in ``lax.custom_linear_solve`` (implicit differentiation with the same
+    operator). Under ``vmap`` see the module docstring.
     """
     n = diagonal.shape[0]
-    ai, aj, ax = assemble(rows, cols, values, diagonal)
-    d = ai.shape[0] - n - rows.shape[0]                # the dummy unknowns D
+    if pat is None:
+        pat = pattern(rows, cols, n)
+    ax = _values(pat.order, pat.real, pat.first, pat.group, _masked(rows, cols, values, n), diagonal)
+    d = pat.ai.shape[0] - n - rows.shape[0]                # the dummy unknowns D
     b = jnp.concatenate([rhs, jnp.zeros(d, rhs.dtype)])
-    return _klu_solve(ai, aj, ax, b)[:n]
+    return _klu_solve(pat.ai, pat.aj, ax, b, pat.symbolic)[:n]

@@ -304,10 +304,27 @@ def grid_aggregates(coords, n_side: int, extent: float):
     return ij[:, 0] * n_side + ij[:, 1]
 
 
+def _lanes(conns, n):
+    """The direct solve's off-diagonal lanes (rows, cols) of the throats: both directions."""
+    conns = jnp.asarray(conns)
+    a = jnp.clip(conns[:, 0], 0, n - 1)
+    b = jnp.clip(conns[:, 1], 0, n - 1)
+    return jnp.concatenate([a, b]), jnp.concatenate([b, a])
+
+
+def direct_pattern(conns, spec: CircuitSpec) -> _direct.Pattern:
+    """The direct solve's sparsity pattern of ``conns`` (:class:`jwet.flow.direct.Pattern`:
+    the sort of the assembly and KLU's symbolic analysis), to pass as ``pattern`` to every
+    :func:`solve_pressure` on the same ``conns`` (the conductances, masks and right-hand
+    sides may change; a masked lane keeps its place with a zero value)."""
+    rows, cols = _lanes(conns, spec.n_nodes)
+    return _direct.pattern(rows, cols, spec.n_nodes)
+
+
 @functools.partial(jax.jit, static_argnames=("spec", "options"))
 def solve_pressure(conns, conductance, spec: CircuitSpec, *, throat_mask=None, node_mask=None, sources=None,
                    inlet_rate=0.0, jumps=None, initial_guess=None, fill_pressure=0.0, aggregates=None,
-                   options: SolverOptions = SolverOptions()) -> PressureSolution:
+                   options: SolverOptions = SolverOptions(), pattern=None) -> PressureSolution:
     """Solve L p = S + Bᵀ(g J) on the nodes connected to the outlet, Eqs. (1)–(2).
 
     Jittable (``spec``, ``options`` static), vmappable over any array argument,
@@ -328,6 +345,9 @@ def solve_pressure(conns, conductance, spec: CircuitSpec, *, throat_mask=None, n
       aggregates: (n,) int aggregate id in [0, options.n_coarse) of each node, for the
         two-level preconditioner (e.g. :func:`grid_aggregates`), or None (Jacobi).
       options: :class:`SolverOptions`.
+      pattern: for the direct path, :func:`direct_pattern` of the same ``conns``, kept
+        from an earlier call (the sort and KLU's analysis are then not redone); None:
+        built in this call. Ignored by CG.
     Returns:
       :class:`PressureSolution`.
     """
@@ -418,10 +438,11 @@ def solve_pressure(conns, conductance, spec: CircuitSpec, *, throat_mask=None, n
         both = free[a] & free[b]
         off = jnp.where(both, -g_sg, 0.0)
         d_mat = jnp.where(free, jax.lax.stop_gradient(diag), 1.0)
-        rows, cols = jnp.concatenate([a, b]), jnp.concatenate([b, a])
+        rows, cols = _lanes(conns, n)
+        pat = _direct.pattern(rows, cols, n) if pattern is None else pattern
 
         def solve(mv, rr):  # noqa: F811 (the direct path's solve)
-            x = _direct.solve_sparse(rows, cols, jnp.concatenate([off, off]), d_mat, rr)
+            x = _direct.solve_sparse(rows, cols, jnp.concatenate([off, off]), d_mat, rr, pat)
             return x, (jnp.int32(0), jnp.bool_(True))
 
         transpose_solve = solve   # the operator is symmetric

@@ -33,3 +33,29 @@ class FlowError(enum.IntFlag):
     SOLVE = 4             #: a pressure solve failed (not converged, non-finite, bad factorisation)
     EVENT_SEARCH = 8      #: no breakpoint found (no front pore advances, or the root search failed)
     EVENT_LOG = 16        #: the event log overflowed (raise ``event_capacity``)
+
+
+# Plain int aliases of the moving-capacitor dynamics (jwet.flow.interface re-exports them).
+RUNNING, BREAKTHROUGH, FAILED, MAX_STEPS = (int(FlowStatus.RUNNING), int(FlowStatus.BREAKTHROUGH),
+                                            int(FlowStatus.FAILED), int(FlowStatus.MAX_STEPS))
+ERR_SINGULAR = int(FlowError.SINGULAR)
+ERR_TRAPPED_FRONT = int(FlowError.TRAPPED_FRONT)
+ERR_SOLVE = int(FlowError.SOLVE)
+ERR_EVENT_SEARCH = int(FlowError.EVENT_SEARCH)
+ERR_EVENT_LOG = int(FlowError.EVENT_LOG)
+
+#: One line per error bit of the dynamics' state.
+ERROR_NAMES = {
+    ERR_SINGULAR: "singular pressure system: the inlet is not connected to the rim",
+    ERR_TRAPPED_FRONT: "every front pore is trapped: no path for the invading fluid",
+    ERR_SOLVE: "a pressure solve failed (not converged or non-finite)",
+    ERR_EVENT_SEARCH: "no next event found (no front pore advances)",
+    ERR_EVENT_LOG: "event log overflow",
+}
+
+
+def describe_error(code: int) -> str:
+    """Human-readable list of the bits set in a flow error code ('ok' for 0)."""
+    from jwet.errors import describe_bits
+
+    return describe_bits(code, ERROR_NAMES)

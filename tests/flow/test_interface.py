@@ -420,7 +420,7 @@ def test_event_log_overflow_is_redone_with_more_room(nets):
     st0 = fi.init_flow(net)
     # every inlet pore just below its v_c: they all fire in the first step (many events at once)
     front = np.asarray(st0.pore_state) == tr.FRONT
-    vc = np.asarray(fi._Laws(tables, st0, net).vc)
+    vc = np.asarray(fi.pore_laws(tables, st0, net).vc)
     v = np.where(front, np.maximum(vc - 1e-9 * np.asarray(net.pore_volume), 0.0), 0.0)
     st0 = dataclasses.replace(st0, front_volume=jnp.asarray(v), injected_volume=jnp.asarray(v.sum()))
     run = lambda cap: fi.flow_chunk(net, tables, fluid, st0, n_steps=16, event_capacity=cap, options=DEFAULT)  # noqa: E731
@@ -534,3 +534,60 @@ def test_breakpoint_search_needs_few_solves(ca05):
     print("mean solves per step", means)
     for theta, mean in means.items():
         assert mean <= bound[theta], (theta, mean)
+
+
+# --------------------------------------------------------------------------------------
+# 10. input checks and the layout
+
+
+@pytest.mark.parametrize("field, value", [("contact_angle", -1.0), ("contact_angle", 181.0),
+                                          ("contact_angle", float("nan")), ("surface_tension", 0.0),
+                                          ("viscosity_invading", -1e-3), ("viscosity_defending", float("inf")),
+                                          ("injection_rate", 0.0)])
+def test_fluid_properties_refuse_values_outside_their_range(field, value):
+    """θ in [0, 180] degrees, γ, η, Q > 0 and finite, checked when FluidProperties is built
+    (one-line InputError naming the field): a θ in radians or a zero rate would otherwise
+    give a run that is wrong, not one that fails. The valid values next to each bad one
+    pass (the test would fail if the check refused everything)."""
+    from jwet.validate import InputError
+
+    good = fi.paper_fluids(120.0)
+    with pytest.raises(InputError, match=field) as info:
+        dataclasses.replace(good, **{field: jnp.asarray(value)})
+    assert "\n" not in str(info.value)
+    dataclasses.replace(good, **{field: getattr(good, field)})
+
+
+@pytest.mark.parametrize("theta, rate", [(200.0, 4.3e-11), (90.0, -4.3e-11), ("90", 4.3e-11), (True, 4.3e-11)])
+def test_paper_fluids_refuses_bad_input(theta, rate):
+    """paper_fluids checks θ and Q before converting them (a string or bool by name)."""
+    from jwet.validate import InputError
+
+    with pytest.raises(InputError):
+        fi.paper_fluids(theta, rate)
+
+
+def test_fluid_checks_skip_tracers_and_accept_batches():
+    """Inside jit/vmap the values are tracers (checked where they entered): building the
+    fluids there must not fail; a stacked batch is checked entry by entry."""
+    from jwet.validate import InputError
+
+    f = jax.jit(lambda t: fi.paper_fluids(t).contact_angle * 2.0)
+    assert float(f(45.0)) == 90.0
+    assert np.allclose(jax.vmap(lambda t: fi.paper_fluids(t).contact_angle)(jnp.array([10.0, 170.0])), [10, 170])
+    fi.paper_fluids(np.array([46.0, 90.0, 140.0]))
+    with pytest.raises(InputError):
+        fi.paper_fluids(np.array([46.0, 190.0]))
+
+
+def test_facade_reexports_the_split_modules():
+    """jwet.flow.interface stays the one import of the dynamics: every name it lists is the
+    object of the module that defines it (no copy that could drift)."""
+    from jwet.flow import circuit, fluids, network, record, state, step, tables
+
+    for name in fi.__all__:
+        assert hasattr(fi, name), name
+    assert fi.FluidProperties is fluids.FluidProperties and fi.FlowNetwork is network.FlowNetwork
+    assert fi.pore_tables is tables.pore_tables and fi.FlowState is state.FlowState
+    assert fi.flow_chunk is step.flow_chunk and fi.FlowRecord is record.FlowRecord
+    assert fi.coarse_grid_for is circuit.coarse_grid_for

@@ -26,7 +26,7 @@ Q = 1e-10  # m³/s, the order of the paper's injection rate
 
 
 def solve_random(conns, g, mask, *, inlet_rate=Q, sources=None, jumps=None, node_mask=None, initial_guess=None,
-                 fill_pressure=0.0, aggregates=None, options=pr.SolverOptions()):
+                 fill_pressure=0.0, aggregates=None, options=pr.SolverOptions(), pattern=None):
     """solve_pressure on a random circuit, every optional array filled in (one jit signature)."""
     n, t = SPEC_RANDOM.n_nodes, len(g)
     fill = lambda x, shape, dtype=float: jnp.zeros(shape, dtype) if x is None else jnp.asarray(x, dtype)  # noqa: E731
@@ -34,7 +34,7 @@ def solve_random(conns, g, mask, *, inlet_rate=Q, sources=None, jumps=None, node
                              node_mask=jnp.ones(n, bool) if node_mask is None else jnp.asarray(node_mask),
                              sources=fill(sources, n), jumps=fill(jumps, t), initial_guess=fill(initial_guess, n),
                              inlet_rate=jnp.asarray(inlet_rate, float), fill_pressure=jnp.asarray(fill_pressure, float),
-                             aggregates=aggregates, options=options)
+                             aggregates=aggregates, options=options, pattern=pattern)
 
 
 def net_flux_out(sol, conns, n):
@@ -278,6 +278,68 @@ def test_direct_vmap_over_patterns_equals_sequential():
         one = solve_random(conns[k], gs[k], masks[k], options=opt)
         np.testing.assert_allclose(np.asarray(batched.pressure[k]), np.asarray(one.pressure), rtol=1e-13, atol=0)
         assert int(batched.error[k]) == int(one.error)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_direct_kept_pattern_matches_spsolve(seed):
+    # The dynamics builds the direct solve's pattern (sort + KLU analysis) once per step and
+    # reuses it while the values change. One pattern of the lane ids, then solves with
+    # other conductances, another throat mask (lanes switched off keep their place with a
+    # zero value, as pinned menisci do), jumps and sources: each equals spsolve on its own
+    # matrix to 1e-10 of max|p| (the tolerance of every path, module docstring) and the
+    # solve that builds its own pattern to 1e-13 (the same arithmetic; measured 0).
+    conns, g, mask = random_network(seed)
+    rng = np.random.default_rng(200 + seed)
+    n, t = SPEC_RANDOM.n_nodes, len(g)
+    pattern = jax.jit(pr.direct_pattern, static_argnums=1)(jnp.asarray(conns), SPEC_RANDOM)
+    opt = pr.SolverOptions(method="direct")
+    for trial in range(3):
+        g2 = g * rng.uniform(0.2, 5.0, t)
+        mask2 = mask & (rng.random(t) < (1.0 if trial == 0 else 0.85))
+        jumps = np.where(rng.random(t) < 0.3, rng.normal(0, 40.0, t), 0.0)
+        src = np.zeros(n)
+        src[rng.integers(0, P_RANDOM, 3)] = rng.normal(0, Q / 3, 3)
+        ref0, free0 = reference_solve(conns, g2, mask2, P_RANDOM, np.zeros(n))
+        src = np.where(free0, src, 0.0)
+        s_ref = src.copy()
+        s_ref[P_RANDOM] += Q
+        ref, free = reference_solve(conns, g2, mask2, P_RANDOM, s_ref, jumps=jumps)
+        kept = solve_random(conns, g2, mask2, sources=src, jumps=jumps, options=opt, pattern=pattern)
+        fresh = solve_random(conns, g2, mask2, sources=src, jumps=jumps, options=opt)
+        p = np.asarray(kept.pressure)
+        np.testing.assert_array_equal(np.asarray(kept.solved), free)
+        scale = np.abs(ref[free]).max()
+        assert np.abs(p[free] - ref[free]).max() <= 1e-10 * scale
+        assert np.abs(p - np.asarray(fresh.pressure)).max() <= 1e-13 * scale
+        assert int(kept.error) == int(fresh.error)
+
+
+def test_direct_kept_pattern_vmap_and_gradients():
+    # With a kept pattern: vmap over members that share it (one batched KLU call) equals
+    # the sequential solves to round-off (1e-13: the same factorisations), and the
+    # gradient w.r.t. the conductances equals central differences (step 1e-4 g: rtol 1e-6,
+    # as in test_direct_gradients_match_finite_differences).
+    conns, g, mask = random_network(1)
+    pattern = pr.direct_pattern(jnp.asarray(conns), SPEC_RANDOM)
+    opt = pr.SolverOptions(method="direct")
+    gs = jnp.asarray(np.stack([g, 2.0 * g, g * np.linspace(0.5, 2.0, len(g))]))
+    batched = jax.vmap(lambda gg: solve_random(conns, gg, mask, options=opt, pattern=pattern).pressure)(gs)
+    for k in range(3):
+        one = solve_random(conns, gs[k], mask, options=opt, pattern=pattern).pressure
+        np.testing.assert_allclose(np.asarray(batched[k]), np.asarray(one), rtol=1e-13, atol=0)
+
+    def f(gg):
+        return solve_random(conns, gg, mask, options=opt, pattern=pattern).pressure[P_RANDOM]
+
+    grad = np.asarray(jax.grad(f)(jnp.asarray(g)))
+    active = np.flatnonzero(np.asarray(solve_random(conns, g, mask, options=opt).active_throats))
+    for i in active[:: max(1, len(active) // 5)]:
+        h = 1e-4 * g[i]
+        gp, gm = g.copy(), g.copy()
+        gp[i] += h
+        gm[i] -= h
+        fd = (float(f(jnp.asarray(gp))) - float(f(jnp.asarray(gm)))) / (2 * h)
+        assert np.isclose(grad[i], fd, rtol=1e-6, atol=1e-9 * np.abs(grad).max()), (i, grad[i], fd)
 
 
 def test_direct_parallel_and_padded_lanes():

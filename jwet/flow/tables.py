@@ -1,0 +1,102 @@
+"""The pore tables of the moving-capacitor dynamics: each pore's capillary laws, per meniscus set.
+
+For every pore f and each of the 8 meniscus sets s (bit m: throat m of the pore holds a
+meniscus) the capacitor law of docs/interface.md (Primkulov et al., J. Fluid Mech. 875 R4,
+2019; docs/model.md §R5):
+
+    charging (0 ≤ v < v_c):   Δp(v) = P_0 + v / C,   C = v_c / (P_e − P_0)              (1)
+    filling  (v_c ≤ v < V):   Δp    = P_fill = min(P_b, P_e)                            (2)
+
+with P_0 = −2γ cos θ / h, P_e = γ(κ − 2 cos θ / h) the entry pressure of the lowest
+threshold event (:func:`jwet.flow.quasistatic.threshold_table`), v_c = h × the area between
+the threshold arcs and their chords (clipped to a fraction of V) and P_b the body pressure
+(:mod:`jwet.flow.capillary`).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jwet.flow import capillary as cap
+from jwet.flow.fluids import FluidProperties
+from jwet.flow.network import FlowNetwork, FlowOptions
+from jwet.flow.quasistatic import InvasionNetwork, threshold_table
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class PoreTables:
+    """Per-pore capillary laws for each of the 8 meniscus sets s (bit m: throat m holds a
+    meniscus), (P, 8) arrays [SI]: κ_t, event kind, P_e, P_fill, v_c (0: no charging)."""
+
+    kappa: jax.Array
+    kind: jax.Array
+    entry_pressure: jax.Array
+    fill_pressure: jax.Array
+    capacitor_volume: jax.Array
+    battery: jax.Array   #: () P_0 = −2γ cos θ / h [Pa]
+
+
+@functools.partial(jax.jit, static_argnames=("options",))
+def pore_tables(net: FlowNetwork, fluid: FluidProperties, options: FlowOptions = FlowOptions()) -> PoreTables:
+    """Eqs. (1)–(2) for every pore and meniscus set (module docstring)."""
+    inv = net.invasion
+    theta, gamma, h = fluid.contact_angle, fluid.surface_tension, inv.gap
+    table = threshold_table(inv, theta, options.events)
+    kappa = table.kappa
+    finite = jnp.isfinite(kappa)
+    p0 = cap.battery_pressure(gamma, theta, h)
+    pe = jnp.where(finite, cap.entry_pressure(jnp.where(finite, kappa, 0.0), gamma, theta, h), jnp.inf)
+    bits = jnp.asarray(np.array([[(s >> m) & 1 for m in range(3)] for s in range(8)], bool))
+    men_open = bits[None] & ~inv.closed[:, None, :]
+    chargeable = finite & (kappa > 0)
+    p = inv.centres.shape[0]
+    # explicit broadcast (see quasistatic.threshold_table: the implicit one miscompiled)
+    vc = cap.capacitor_volume(jnp.broadcast_to(inv.centres[:, None], (p, 8, 3, 2)),
+                              jnp.broadcast_to(inv.radii[:, None], (p, 8, 3)), theta, men_open,
+                              jnp.where(chargeable, kappa, 0.0), h)
+    vol = net.pore_volume[:, None]
+    vc = jnp.where(jnp.isfinite(vc), vc, 0.0)
+    vc = jnp.clip(vc, options.min_capacitor_fraction * vol, options.max_capacitor_fraction * vol)
+    vc = jnp.where(chargeable, vc, 0.0)
+    r_ins = net.inscribed_radius
+    r_eq = jnp.sqrt(jnp.maximum(net.pore_volume / h, 0.0) / jnp.pi)
+    r_ins = jnp.where(r_ins > 0, r_ins, jnp.where(r_eq > 0, r_eq, 1.0))
+    pb = cap.body_pressure(r_ins, gamma, theta, h)[:, None]
+    pfill = jnp.where(finite, jnp.minimum(pb, pe), pb)
+    return PoreTables(kappa=kappa, kind=table.kind, entry_pressure=pe, fill_pressure=pfill,
+                      capacitor_volume=vc, battery=p0)
+
+
+def _pore_rows(net: FlowNetwork, pores) -> FlowNetwork:
+    """The sub-network of the pores ``pores`` (per-pore fields gathered; throats untouched),
+    enough for :func:`pore_tables`."""
+    inv = net.invasion
+    take = lambda a: a[pores]  # noqa: E731
+    sub_inv = InvasionNetwork(centres=take(inv.centres), radii=take(inv.radii), neighbors=take(inv.neighbors),
+                              closed=take(inv.closed), floor_width=take(inv.floor_width),
+                              pore_mask=take(inv.pore_mask), pore_inlet=take(inv.pore_inlet),
+                              pore_outlet=take(inv.pore_outlet), throat_conns=inv.throat_conns,
+                              throat_mask=inv.throat_mask, inner_radius=inv.inner_radius, gap=inv.gap)
+    return FlowNetwork(invasion=sub_inv, transmissivity=net.transmissivity, pore_volume=take(net.pore_volume),
+                       pore_coords=take(net.pore_coords), inscribed_radius=take(net.inscribed_radius),
+                       pore_volume_rate=take(net.pore_volume_rate))
+
+
+@functools.partial(jax.jit, static_argnames=("options",))
+def refresh_tables(net: FlowNetwork, fluid: FluidProperties, tables: PoreTables, pores,
+                   options: FlowOptions = FlowOptions()) -> PoreTables:
+    """:func:`pore_tables` recomputed for the pores ``pores`` only ((K,) int ids, repeats
+    allowed), the other rows kept: after the grains move, only the pores the front can
+    reach before the next update need new thresholds (the coupling picks them)."""
+    sub = pore_tables(_pore_rows(net, pores), fluid, options)
+    put = lambda full, part: full.at[pores].set(part)  # noqa: E731
+    return PoreTables(kappa=put(tables.kappa, sub.kappa), kind=put(tables.kind, sub.kind),
+                      entry_pressure=put(tables.entry_pressure, sub.entry_pressure),
+                      fill_pressure=put(tables.fill_pressure, sub.fill_pressure),
+                      capacitor_volume=put(tables.capacitor_volume, sub.capacitor_volume), battery=sub.battery)
