@@ -70,6 +70,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 #: Event kinds returned by :func:`pore_threshold`.
 NONE, BURST, TOUCH, OVERLAP = -1, 0, 1, 2
@@ -82,6 +83,9 @@ ONSET_GRID = 96
 #: Bisection steps in the first cell where a meeting appears (2⁻⁴⁰ of a cell), then one
 #: Newton step on the onset function, which squares that error.
 BISECTION_STEPS = 40
+#: Chebyshev–Lobatto points on [0, 1] of the second half of the grid (host constants: the
+#: same numbers in every compilation).
+_CHEB = 0.5 * (1.0 - np.cos(np.linspace(0.0, np.pi, ONSET_GRID - ONSET_GRID // 2)))
 #: The search range is clipped to |κ|ℓ ≤ KAPPA_CAP (touching grains give κ_min = −∞).
 KAPPA_CAP = 1e6
 #: Tolerances of the geometric predicates, relative: on the arc (to the squared chord),
@@ -408,14 +412,17 @@ def _onset_search(valid, mech, lo, hi, ell, ok):
     # narrow throats) and Chebyshev (clustered at both ends, where drainage events crowd
     # against the burst and strong-imbibition events against the receding limit)
     u = jnp.linspace(jnp.arcsinh(lo * ell), jnp.arcsinh(hi * ell), ONSET_GRID // 2)
-    x = 0.5 * (1.0 - jnp.cos(jnp.linspace(0.0, jnp.pi, ONSET_GRID - ONSET_GRID // 2)))
-    grid = jnp.sort(jnp.concatenate([jnp.sinh(u) / ell, lo + (hi - lo) * x]))
-    grid = jnp.clip(grid, lo, hi).at[0].set(lo).at[-1].set(hi)
+    grid = jnp.concatenate([jnp.sinh(u[1:-1]) / ell, lo + (hi - lo) * _CHEB[1:-1]])
+    grid = jnp.clip(grid, lo, hi)
+    pre = valid(lo)
     v = jax.vmap(valid)(grid)
-    turn_on = ~v[:-1] & v[1:]
-    has = jnp.any(turn_on)
-    idx = jnp.argmax(turn_on)
-    a, b = grid[idx], grid[idx + 1]
+    # the first cell where the meeting appears, in the sorted union of the two grids and
+    # the ends: it ends at the smallest point where it holds (none before it does) and
+    # starts at the largest point below that one; no sort needed
+    b = jnp.min(jnp.where(v, grid, jnp.where(valid(hi), hi, jnp.inf)))
+    has = jnp.isfinite(b)
+    b = jnp.where(has, b, hi)
+    a = jnp.maximum(lo, jnp.max(jnp.where(grid < b, grid, lo)))
 
     def body(_, st):
         a, b = st
@@ -431,7 +438,6 @@ def _onset_search(valid, mech, lo, hi, ell, ok):
     step = _div(res[which], slope[which])
     tol = 1e-6 * (jnp.abs(b) + 1.0 / ell)
     k_new = jnp.where(jnp.abs(step) <= tol, b - step, b)
-    pre = v[0]
     out = jnp.where(pre, lo, jnp.where(has, k_new, jnp.inf))
     return jnp.where(ok, out, jnp.inf), which, pre & ok, slope[which]
 
@@ -629,13 +635,30 @@ _SAFE_CENTRES = ((0.0, 0.0), (1.0, 0.0), (0.5, 0.8660254037844386))
 _SAFE_RADII = (0.3, 0.3, 0.3)
 
 
-def _pore_core(cen, rad, tdeg, men):
-    any_men = jnp.any(men)
-    cen = jnp.where(any_men, cen, jnp.asarray(_SAFE_CENTRES, cen.dtype))
-    rad = jnp.where(any_men, rad, jnp.asarray(_SAFE_RADII, rad.dtype))
-    tdeg = jnp.where(any_men, tdeg, 90.0)
+#: Order of the nine candidate events of a pore: bursts of throats 0..2, touches of their arcs
+#: on the third disk, overlaps around shared vertices 0..2 (arcs of throats q+2 and q+1).
+_PAIR_A = (2, 0, 1)
+_PAIR_B = (1, 2, 0)
+
+
+class PoreEvents(NamedTuple):
+    """Onset curvatures [1/m] of every candidate event of a pore, (..., 3) each.
+
+    They do not depend on which throats hold menisci (each arc bulges into this pore
+    whatever its neighbours do), so a pore's 8 meniscus sets share one evaluation and
+    :func:`select_threshold` only masks and takes the minimum.
+
+    burst: κ_burst of throat m. touch: the arc of throat m meets disk m. overlap: the arcs
+    of throats q+2 and q+1, which share vertex q, meet (+inf: never before burst).
+    """
+
+    burst: jax.Array
+    touch: jax.Array
+    overlap: jax.Array
+
+
+def _events_core(cen, rad, tdeg):
     c, s, th = _trig(tdeg)
-    # one copy of each event's graph, mapped over the three throats / shared vertices
     ii = jnp.array([1, 2, 0])
     jj = jnp.array([2, 0, 1])
     mm = jnp.arange(3)
@@ -645,13 +668,27 @@ def _pore_core(cen, rad, tdeg, men):
         kb = _burst_pair(d, ri, rj, c)[0]
         return kb, _touch_core(ci, ri, cj, rj, ck, rk, c, s, th)
 
+    # one copy of each event's graph, mapped over the three throats / shared vertices
     kb, kt = jax.lax.map(lambda a: throat_events(*a),
                          (cen[ii], rad[ii], cen[jj], rad[jj], cen[mm], rad[mm]))
     # overlap around shared vertex q: arcs of throats q+2 (vertices q+1, q), q+1 (q, q+2)
     ko = jax.lax.map(lambda a: _overlap_core(*a, c, s, th),
                      (cen[ii], rad[ii], cen[mm], rad[mm], cen[jj], rad[jj]))
-    pair_a = jnp.array([2, 0, 1])  # throat q+2
-    pair_b = jnp.array([1, 2, 0])  # throat q+1
+    return kb, kt, ko
+
+
+def _safe_pore(cen, rad, tdeg, use):
+    """The pore itself where ``use``, else the harmless equilateral pore at 90°."""
+    cen = jnp.where(use, cen, jnp.asarray(_SAFE_CENTRES, cen.dtype))
+    rad = jnp.where(use, rad, jnp.asarray(_SAFE_RADII, rad.dtype))
+    return cen, rad, jnp.where(use, tdeg, 90.0)
+
+
+def _select_core(kb, kt, ko, men):
+    """κ_t = min over the events of the meniscus set ``men``; ties go to the first of the
+    order burst 0..2, touch 0..2, overlap 0..2 (argmin)."""
+    any_men = jnp.any(men)
+    pair_a, pair_b = jnp.array(_PAIR_A), jnp.array(_PAIR_B)
     kb = jnp.where(men, kb, jnp.inf)
     kt = jnp.where(men, kt, jnp.inf)
     ko = jnp.where(men[pair_a] & men[pair_b], ko, jnp.inf)
@@ -667,6 +704,36 @@ def _pore_core(cen, rad, tdeg, men):
             jnp.where(found, kinds[w], jnp.int32(NONE)),
             jnp.where(found, throat[w], neg),
             jnp.where(found, other[w], neg))
+
+
+def _pore_core(cen, rad, tdeg, men):
+    cen, rad, tdeg = _safe_pore(cen, rad, tdeg, jnp.any(men))
+    return _select_core(*_events_core(cen, rad, tdeg), men)
+
+
+def pore_events(centres, radii, theta_deg, use=True):
+    """Every candidate event of front pores: :class:`PoreEvents`, shapes (..., 3).
+
+    Args:
+      centres: (..., 3, 2) grain centres [m]; radii: (..., 3) [m]; theta_deg: (...) [deg].
+      use: (...) bool; where False the pore is replaced by a harmless one (padded or fully
+        closed pores: finite values and zero gradients, never NaN), whose events are
+        meaningless and must be masked by the caller.
+    """
+
+    def core(cen, rad, tdeg, u):
+        return _events_core(*_safe_pore(cen, rad, tdeg, u))
+
+    fn = jnp.vectorize(core, signature="(3,2),(3),(),()->(3),(3),(3)")
+    return PoreEvents(*fn(_f(centres), _f(radii), _f(theta_deg), jnp.asarray(use, bool)))
+
+
+def select_threshold(events: PoreEvents, meniscus) -> PoreThreshold:
+    """κ_t of the meniscus sets ``meniscus`` (..., 3) from the pore's :class:`PoreEvents`
+    (broadcast against (..., 3)): the minimum over the events the set allows, as
+    :func:`pore_threshold` (which is ``select_threshold(pore_events(...), meniscus)``)."""
+    fn = jnp.vectorize(_select_core, signature="(3),(3),(3),(3)->(),(),(),()")
+    return PoreThreshold(*fn(events.burst, events.touch, events.overlap, jnp.asarray(meniscus, bool)))
 
 
 def pore_threshold(centres, radii, theta_deg, meniscus):

@@ -193,12 +193,11 @@ def threshold_table(net: InvasionNetwork, theta_deg, events: str = "all") -> Thr
     men_open = bits[None] & ~closed[:, None, :]                       # (P, 8, 3)
     men_any = bits[None] & (wf > 0)[:, None, :]
     if events == "all":
-        # explicit broadcast of the pores over the 8 sets: passing cen[:, None] and letting
-        # jnp.vectorize broadcast it compiled wrongly on the CPU (jax 0.10.1: other touch onsets
-        # and arcs for a few % of the entries, see tests/flow/test_interface.py)
-        cen8 = jnp.broadcast_to(cen[:, None], (cen.shape[0], 8, 3, 2))
-        rad8 = jnp.broadcast_to(rad[:, None], (rad.shape[0], 8, 3))
-        th = cap.pore_threshold(cen8, rad8, theta, men_open)
+        # the events of a pore do not depend on its meniscus set: one evaluation per pore
+        # (fully closed and padded pores get a harmless stand-in), then 8 masked minima
+        ev = cap.pore_events(cen, rad, theta, net.pore_mask & ~jnp.all(closed, axis=-1))
+        ev = cap.PoreEvents(*(e[:, None, :] for e in ev))
+        th = cap.select_threshold(ev, men_open)
         k_open, kind_open = th.kappa, th.kind
     else:
         kbm = jnp.where(men_open, kb[:, None, :], jnp.inf)

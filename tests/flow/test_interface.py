@@ -258,20 +258,35 @@ def test_vmap_equals_sequential_imbibition(batch, ca05):
     np.testing.assert_allclose(b.inlet_pressure, s.inlet_pressure, rtol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason="known issue: vmap over θ of the (P, 8) threshold search differs from "
-                   "the unbatched call on CPU (jax 0.10.1); run_interface_batch uses lax.map instead")
 def test_threshold_table_vmap_over_theta(nets):
-    """Records the known discrepancy: jax.vmap over θ of pore_tables on the tiny 0.68 network
-    gives κ different from the unbatched call (by 3.5e3 1/m at pore 196, set 1: −7768 against
-    −4306, both touch events) while lax.map and a 10-pore slice agree. Strict xfail: when a
-    jax/capillary fix makes them equal, this test fails and the lax.map work-around in
-    jwet.flow.driver can go."""
+    """The capillary tables are the same however they are compiled: standalone jit, vmap over
+    θ, lax.map over θ (driver.member_tables), on the tiny 0.68 network at 46° (imbibition,
+    where touches crowd against the receding limit κ_min).
+
+    Once this failed (strict xfail): 4–360 of 3300 κ entries differed, e.g. pore 196, set 1,
+    a touch at −4306 1/m unbatched against −7768 1/m (= κ_min) under vmap. The cause was in
+    the onset search, not in XLA: see docs/capillary.md, "Compile-path independence". Every
+    entry must agree to 1e-12 relative: the values are the same search on the same inputs,
+    and different fusions only reorder floating-point operations (measured differences
+    ≲ 1e-14 relative; a branch taken differently moves κ by ≳ 1e-3 relative); kinds exactly.
+    """
     net, _, pk = nets[0.68]
     fl = fi.paper_fluids(46.0, 1e-10)
     one = fi.pore_tables(net, fl, DEFAULT)
-    two = jax.vmap(lambda f: fi.pore_tables(net, f, DEFAULT))(driver.stack_fluids([fl, fl]))
-    a, b = np.asarray(one.kappa), np.asarray(two.kappa)[0]
-    np.testing.assert_array_equal(np.where(np.isfinite(a), a, 0.0), np.where(np.isfinite(b), b, 0.0))
+    fls = driver.stack_fluids([fl, fi.paper_fluids(120.0, 1e-10)])
+    two = jax.jit(jax.vmap(lambda f: fi.pore_tables(net, f, DEFAULT)))(fls)
+    three = jax.jit(lambda fs: jax.lax.map(lambda f: fi.pore_tables(net, f, DEFAULT), fs))(fls)
+    a = np.asarray(one.kappa)
+    for other in (two, three):
+        b = np.asarray(other.kappa)[0]
+        np.testing.assert_array_equal(np.isfinite(a), np.isfinite(b))
+        fin = np.isfinite(a)
+        np.testing.assert_allclose(b[fin], a[fin], rtol=1e-12, atol=0.0)
+        np.testing.assert_array_equal(np.asarray(other.kind)[0], np.asarray(one.kind))
+        vc_a, vc_b = np.asarray(one.capacitor_volume), np.asarray(other.capacitor_volume)[0]
+        np.testing.assert_allclose(vc_b, vc_a, rtol=1e-12, atol=1e-30)
+    # the second member (120°) of both batched paths agree with each other as well
+    np.testing.assert_allclose(np.asarray(two.entry_pressure)[1], np.asarray(three.entry_pressure)[1], rtol=1e-12)
 
 
 # --------------------------------------------------------------------------------------
