@@ -102,6 +102,70 @@ def child(rows: int, repeat: int, out: str, whole: bool):
         json.dump(res, f)
 
 
+def side_by_side(rows: int, repeat: int, peer_root: str):
+    """In this process, interleaved: the threshold part of the table, this checkout's
+    ``pore_events`` + ``select_threshold`` against the peer's ``pore_threshold`` on the
+    (rows, 8) broadcast meniscus sets (what its ``threshold_table`` evaluated), same
+    inputs; medians and their ratio, and the agreement of κ_t."""
+    import importlib.util
+
+    jax = _x64()
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jwet.flow import capillary as cap
+
+    spec = importlib.util.spec_from_file_location("peer_capillary", Path(peer_root) / "jwet/flow/capillary.py")
+    peer_cap = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(peer_cap)
+    with open(NET_CACHE, "rb") as f:
+        net = pickle.load(f)
+    inv = net.invasion
+    cen, rad = jnp.asarray(inv.centres[:rows]), jnp.asarray(inv.radii[:rows])
+    closed = np.asarray(inv.closed[:rows])
+    bits = np.array([[(s >> m) & 1 for m in range(3)] for s in range(8)], bool)
+    men = jnp.asarray(bits[None] & ~closed[:, None, :])
+    use = jnp.asarray(np.asarray(inv.pore_mask[:rows]) & ~closed.all(1))
+    theta = jnp.float64(46.0)
+
+    @jax.jit
+    def new(cen, rad, theta, men, use):
+        ev = cap.pore_events(cen, rad, theta, use)
+        return cap.select_threshold(cap.PoreEvents(*(e[:, None] for e in ev)), men).kappa
+
+    @jax.jit
+    def old(cen, rad, theta, men):
+        p = cen.shape[0]
+        return peer_cap.pore_threshold(jnp.broadcast_to(cen[:, None], (p, 8, 3, 2)),
+                                       jnp.broadcast_to(rad[:, None], (p, 8, 3)), theta, men).kappa
+
+    out = {}
+    t = time.perf_counter()
+    k_new = np.asarray(new(cen, rad, theta, men, use))
+    out["this_compile_and_first_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    k_old = np.asarray(old(cen, rad, theta, men))
+    out["peer_compile_and_first_s"] = time.perf_counter() - t
+    tn, to = [], []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        jax.block_until_ready(new(cen, rad, theta, men, use))
+        tn.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        jax.block_until_ready(old(cen, rad, theta, men))
+        to.append(time.perf_counter() - t)
+    fin = np.isfinite(k_new) & np.isfinite(k_old)
+    rel = np.abs(k_new - k_old)[fin] / np.abs(k_old[fin])
+    out.update({"n_rows": rows, "this_run_s": tn, "peer_run_s": to,
+                "this_us_per_row": 1e6 * statistics.median(tn) / rows,
+                "peer_us_per_row": 1e6 * statistics.median(to) / rows,
+                "ratio_peer_over_this": statistics.median(to) / statistics.median(tn),
+                "kappa_max_rel_diff": float(rel.max()) if rel.size else 0.0,
+                "kappa_n_rel_above_1e-12": int(np.sum(rel > 1e-12)),
+                "kappa_n_finiteness_differs": int(np.sum(np.isfinite(k_new) != np.isfinite(k_old)))})
+    return out
+
+
 def run_child(root: str, rows: int, repeat: int, tag: str, whole: bool):
     out = f"/tmp/jwet_flow_tables_{tag}_{os.getpid()}.json"
     env = {**os.environ, "PYTHONPATH": root}
@@ -135,6 +199,7 @@ def main():
     t0 = time.perf_counter()
     build_network()
     load = os.getloadavg()
+    sbs = side_by_side(args.rows, args.repeat, args.peer_root)
     this, k_this = run_child(str(ROOT), args.rows, args.repeat, "this", True)
     peer, k_peer = run_child(args.peer_root, args.rows, args.repeat, "peer", False)
     fin = np.isfinite(k_this) & np.isfinite(k_peer)
@@ -149,7 +214,7 @@ def main():
         "device": f"cpu ({platform.processor() or platform.machine()}), {os.cpu_count()} cores visible",
         "dtype": "float64", "jax": jax.__version__, "scene": "paper", "phi0": 0.84,
         "theta_deg": 46.0, "load_before": load, "load_after": os.getloadavg(),
-        "this": this, "peer": peer,
+        "threshold_side_by_side": sbs, "this": this, "peer": peer,
         "ratio_us_per_row_peer_over_this": peer["rows"]["us_per_row"] / this["rows"]["us_per_row"],
         "ratio_compile_peer_over_this": peer["rows"]["compile_s"] / this["rows"]["compile_s"],
         "kappa_agreement": {"max_rel_diff_finite": float(rel.max()) if rel.size else 0.0,
@@ -161,6 +226,7 @@ def main():
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(res, f, indent=1)
+    print("side by side", json.dumps(sbs, indent=1))
     print(json.dumps({k: res[k] for k in ("ratio_us_per_row_peer_over_this", "ratio_compile_peer_over_this",
                                           "kappa_agreement")}, indent=1))
     print("this", this["rows"]["us_per_row"], "us/row, compile", this["rows"]["compile_s"], "s")

@@ -35,9 +35,13 @@ receding limit κ_min = −1.26/a, instead of bursting at 4.95/a. With it, a fur
 the meeting point (or the arc's entry into disk k) crossing a triangle edge into the pore.
 
 Touch and overlap are found as the first κ of the family, κ_min ≤ κ ≤ κ_burst, at which an
-exact predicate ("a meeting point on the arc(s), inside the triangle") holds: a grid in κ,
-a bisection on the predicate, then one Newton step on the smooth onset function that
-vanishes there (tangency, contact points meeting, edge crossing). The search is not
+exact predicate ("a meeting point on the arc(s), inside the triangle") holds: a grid in κ
+whose end points sit END_OFFSET of the range inside the family (the arc is degenerate at its
+ends, H = 0, and the predicate there depends on the rounding of the compiled code:
+docs/capillary.md, "Compile-path independence"), a bisection on the predicate, then one
+Newton step on the smooth onset function that vanishes there (tangency, contact points
+meeting, edge crossing). The events of a pore do not depend on its meniscus set:
+:func:`pore_events` evaluates them once, :func:`select_threshold` masks them per set. The search is not
 differentiated: a custom JVP gives the implicit derivative dκ = −(∂f/∂p · dp)/(∂f/∂κ).
 
 Pressure jump across a meniscus, invading minus defending (Primkulov et al., J. Fluid Mech.
@@ -83,6 +87,10 @@ ONSET_GRID = 96
 #: Bisection steps in the first cell where a meeting appears (2⁻⁴⁰ of a cell), then one
 #: Newton step on the onset function, which squares that error.
 BISECTION_STEPS = 40
+#: The first and last points of the search sit this fraction of the range inside the family
+#: [κ_min, κ_burst]; a meeting found at the first one is reported at κ_min (an error of at
+#: most END_OFFSET of the range).
+END_OFFSET = 1e-9
 #: Chebyshev–Lobatto points on [0, 1] of the second half of the grid (host constants: the
 #: same numbers in every compilation).
 _CHEB = 0.5 * (1.0 - np.cos(np.linspace(0.0, np.pi, ONSET_GRID - ONSET_GRID // 2)))
@@ -412,17 +420,22 @@ def _onset_search(valid, mech, lo, hi, ell, ok):
     # narrow throats) and Chebyshev (clustered at both ends, where drainage events crowd
     # against the burst and strong-imbibition events against the receding limit)
     u = jnp.linspace(jnp.arcsinh(lo * ell), jnp.arcsinh(hi * ell), ONSET_GRID // 2)
-    grid = jnp.concatenate([jnp.sinh(u[1:-1]) / ell, lo + (hi - lo) * _CHEB[1:-1]])
-    grid = jnp.clip(grid, lo, hi)
-    pre = valid(lo)
+    # the ends, moved END_OFFSET of the range inwards (at κ_min and κ_burst the arc is
+    # degenerate, H² = 0 to round-off: docs/capillary.md, "Compile-path independence"),
+    # then the interior points of both grids (no near-copies of the ends)
+    eps = END_OFFSET * (hi - lo)
+    lo_in, hi_in = lo + eps, hi - eps
+    inner = jnp.clip(jnp.concatenate([jnp.sinh(u[1:-1]) / ell, lo + (hi - lo) * _CHEB[1:-1]]), lo_in, hi_in)
+    grid = jnp.concatenate([lo_in[None], inner, hi_in[None]])
     v = jax.vmap(valid)(grid)
-    # the first cell where the meeting appears, in the sorted union of the two grids and
-    # the ends: it ends at the smallest point where it holds (none before it does) and
-    # starts at the largest point below that one; no sort needed
-    b = jnp.min(jnp.where(v, grid, jnp.where(valid(hi), hi, jnp.inf)))
+    pre = v[0]
+    # the first cell where the meeting appears, in the sorted union of the points: it ends
+    # at the smallest point where it holds (it holds at none below) and starts at the
+    # largest point below that one; no sort needed
+    b = jnp.min(jnp.where(v[1:], grid[1:], jnp.inf))
     has = jnp.isfinite(b)
     b = jnp.where(has, b, hi)
-    a = jnp.maximum(lo, jnp.max(jnp.where(grid < b, grid, lo)))
+    a = jnp.max(jnp.where(grid < b, grid, lo_in))
 
     def body(_, st):
         a, b = st

@@ -256,7 +256,7 @@ def pore_tables(net: FlowNetwork, fluid: FluidProperties, options: FlowOptions =
     men_open = bits[None] & ~inv.closed[:, None, :]
     chargeable = finite & (kappa > 0)
     p = inv.centres.shape[0]
-    # explicit broadcast (see quasistatic.threshold_table: the implicit one miscompiled)
+    # one arc per (pore, set, throat): the capacitor volume depends on the set
     vc = cap.capacitor_volume(jnp.broadcast_to(inv.centres[:, None], (p, 8, 3, 2)),
                               jnp.broadcast_to(inv.radii[:, None], (p, 8, 3)), theta, men_open,
                               jnp.where(chargeable, kappa, 0.0), h)

@@ -413,6 +413,51 @@ def test_touch_brute_force(case):
         assert float(out.kappa) < 0
 
 
+#: Pore 196 of the tiny DEM pack at φ0 = 0.68 (seed 7), in units of 100 µm: at 46° the arc of
+#: throat 0 touches disk 0 at κ ≈ −0.43 (1/(100 µm)), well above the receding limit
+#: κ_min ≈ −0.78. Differently compiled tables once returned κ_min here (docs/capillary.md,
+#: "Compile-path independence").
+PORE_196 = (np.array([[6.46829608, -3.62294274], [6.37589077, -0.91628455], [3.93692391, -4.86320564]]),
+            np.array([1.47516535, 1.22121012, 1.24419056]), 46.0)
+
+
+def test_touch_near_receding_limit_brute_force():
+    """The touch of PORE_196 against the brute force, and not at κ_min; the same value from a
+    scalar call and from batches of 8 and 200 copies (vectorised code rounds differently;
+    the search must not depend on it): 1e-12 relative, the rounding of different fusions
+    of the same arithmetic (a different branch moves κ by ≳ 0.4)."""
+    tri, rads, th = PORE_196
+    t = np.radians(th)
+    km, kb = brute_limits(np.hypot(*(tri[2] - tri[1])), rads[1], rads[2], t)
+    want = brute_first(lambda k: brute_touches(tri, rads, 0, k, t), km * (1 - 1e-9), kb * (1 - 1e-9))
+    men = [True, False, False]
+    out = pore_jit(tri, rads, th, men)
+    assert int(out.kind) == cap.TOUCH and int(out.throat) == 0
+    assert float(out.kappa) == pytest.approx(want, abs=ATOL)
+    assert float(out.kappa) > 0.9 * km + 0.1 * kb
+    for n in (8, 200):
+        many = pore_jit(np.broadcast_to(tri, (n, 3, 2)), np.broadcast_to(rads, (n, 3)), np.full(n, th),
+                        np.broadcast_to(men, (n, 3)))
+        np.testing.assert_allclose(np.asarray(many.kappa), float(out.kappa), rtol=1e-12)
+
+
+def test_pore_events_serve_every_meniscus_set():
+    """select_threshold(pore_events(pore), set) = pore_threshold(pore, set) for all 8 sets of
+    random pores (the events do not depend on the set; the tables evaluate them once per
+    pore). 1e-12 relative: the same search compiled in two programs; kinds exactly."""
+    tri, rads, th, _ = _batch(8, 5)
+    ev = jax.jit(cap.pore_events)(tri, rads, th)
+    bits = np.array([[(s >> m) & 1 for m in range(3)] for s in range(8)], bool)
+    sel = jax.jit(cap.select_threshold)(cap.PoreEvents(*(e[:, None] for e in ev)),
+                                        np.broadcast_to(bits, (len(th), 8, 3)))
+    for s in range(8):
+        one = pore_jit(tri, rads, th, np.broadcast_to(bits[s], (len(th), 3)))
+        np.testing.assert_allclose(np.asarray(sel.kappa)[:, s], np.asarray(one.kappa), rtol=1e-12)
+        for f in ("kind", "throat", "other"):
+            np.testing.assert_array_equal(np.asarray(getattr(sel, f))[:, s], np.asarray(getattr(one, f)))
+    assert np.all(np.isposinf(np.asarray(sel.kappa)[:, 0]))
+
+
 def test_pore_threshold_brute_force():
     """Random polydisperse pores and menisci: κ_t and the kind of event against brute force."""
     rng = np.random.default_rng(11)

@@ -265,10 +265,14 @@ def test_threshold_table_vmap_over_theta(nets):
 
     Once this failed (strict xfail): 4–360 of 3300 κ entries differed, e.g. pore 196, set 1,
     a touch at −4306 1/m unbatched against −7768 1/m (= κ_min) under vmap. The cause was in
-    the onset search, not in XLA: see docs/capillary.md, "Compile-path independence". Every
-    entry must agree to 1e-12 relative: the values are the same search on the same inputs,
-    and different fusions only reorder floating-point operations (measured differences
-    ≲ 1e-14 relative; a branch taken differently moves κ by ≳ 1e-3 relative); kinds exactly.
+    the onset search evaluating its predicate on the degenerate arc at κ_min, whose result
+    depends on the rounding of the compiled code: docs/capillary.md, "Compile-path
+    independence". Now every entry must agree to 1e-12 of (|κ| + 1/ℓ), ℓ the mean radius
+    of the pore's grains (the curvature scale): the same search on the same inputs, where
+    different fusions only reorder floating-point operations. The 1/ℓ term matters for
+    near-flat arcs only: an onset function's round-off ε/|∂f/∂κ| is fixed in absolute terms
+    (measured up to 9e-10 1/m at κ = −18.7 1/m, a nearly tangential touch; 1/ℓ ≈ 1e4 1/m).
+    A branch taken differently moves κ by ≳ 1e-3 relative. Kinds exactly.
     """
     net, _, pk = nets[0.68]
     fl = fi.paper_fluids(46.0, 1e-10)
@@ -276,17 +280,24 @@ def test_threshold_table_vmap_over_theta(nets):
     fls = driver.stack_fluids([fl, fi.paper_fluids(120.0, 1e-10)])
     two = jax.jit(jax.vmap(lambda f: fi.pore_tables(net, f, DEFAULT)))(fls)
     three = jax.jit(lambda fs: jax.lax.map(lambda f: fi.pore_tables(net, f, DEFAULT), fs))(fls)
-    a = np.asarray(one.kappa)
+    inv_ell = 3.0 / np.asarray(net.invasion.radii).sum(axis=1, keepdims=True)   # 1/ℓ per pore
+    vol = np.asarray(net.pore_volume)[:, None]
+
+    def same(x, y):
+        ka, kb = np.asarray(x.kappa), np.asarray(y.kappa)
+        np.testing.assert_array_equal(np.isfinite(ka), np.isfinite(kb))
+        fin = np.isfinite(ka)
+        err = np.abs(kb - ka)[fin] / (np.abs(ka) + inv_ell)[fin]
+        assert err.max() <= 1e-12, (err.max(), np.argwhere(fin)[np.argmax(err)])
+        np.testing.assert_array_equal(np.asarray(x.kind), np.asarray(y.kind))
+        # v_c(κ) carries κ's error: Δv ≈ (∂v/∂κ)Δκ, at most ~1e-12 of the pore volume
+        dv = np.abs(np.asarray(x.capacitor_volume) - np.asarray(y.capacitor_volume))
+        assert np.all(dv <= 1e-12 * np.abs(np.asarray(x.capacitor_volume)) + 1e-11 * vol)
+
+    member = lambda t, i: jax.tree.map(lambda a: a[i], t)  # noqa: E731
     for other in (two, three):
-        b = np.asarray(other.kappa)[0]
-        np.testing.assert_array_equal(np.isfinite(a), np.isfinite(b))
-        fin = np.isfinite(a)
-        np.testing.assert_allclose(b[fin], a[fin], rtol=1e-12, atol=0.0)
-        np.testing.assert_array_equal(np.asarray(other.kind)[0], np.asarray(one.kind))
-        vc_a, vc_b = np.asarray(one.capacitor_volume), np.asarray(other.capacitor_volume)[0]
-        np.testing.assert_allclose(vc_b, vc_a, rtol=1e-12, atol=1e-30)
-    # the second member (120°) of both batched paths agree with each other as well
-    np.testing.assert_allclose(np.asarray(two.entry_pressure)[1], np.asarray(three.entry_pressure)[1], rtol=1e-12)
+        same(one, member(other, 0))
+    same(member(two, 1), member(three, 1))       # the 120° member of both batched paths
 
 
 # --------------------------------------------------------------------------------------
