@@ -258,20 +258,46 @@ def test_vmap_equals_sequential_imbibition(batch, ca05):
     np.testing.assert_allclose(b.inlet_pressure, s.inlet_pressure, rtol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason="known issue: vmap over θ of the (P, 8) threshold search differs from "
-                   "the unbatched call on CPU (jax 0.10.1); run_interface_batch uses lax.map instead")
 def test_threshold_table_vmap_over_theta(nets):
-    """Records the known discrepancy: jax.vmap over θ of pore_tables on the tiny 0.68 network
-    gives κ different from the unbatched call (by 3.5e3 1/m at pore 196, set 1: −7768 against
-    −4306, both touch events) while lax.map and a 10-pore slice agree. Strict xfail: when a
-    jax/capillary fix makes them equal, this test fails and the lax.map work-around in
-    jwet.flow.driver can go."""
+    """The capillary tables are the same however they are compiled: standalone jit, vmap over
+    θ, lax.map over θ (driver.member_tables), on the tiny 0.68 network at 46° (imbibition,
+    where touches crowd against the receding limit κ_min).
+
+    Once this failed (strict xfail): 4–360 of 3300 κ entries differed, e.g. pore 196, set 1,
+    a touch at −4306 1/m unbatched against −7768 1/m (= κ_min) under vmap. The cause was in
+    the onset search evaluating its predicate on the degenerate arc at κ_min, whose result
+    depends on the rounding of the compiled code: docs/capillary.md, "Compile-path
+    independence". Now every entry must agree to 1e-12 of (|κ| + 1/ℓ), ℓ the mean radius
+    of the pore's grains (the curvature scale): the same search on the same inputs, where
+    different fusions only reorder floating-point operations. The 1/ℓ term matters for
+    near-flat arcs only: an onset function's round-off ε/|∂f/∂κ| is fixed in absolute terms
+    (measured up to 9e-10 1/m at κ = −18.7 1/m, a nearly tangential touch; 1/ℓ ≈ 1e4 1/m).
+    A branch taken differently moves κ by ≳ 1e-3 relative. Kinds exactly.
+    """
     net, _, pk = nets[0.68]
     fl = fi.paper_fluids(46.0, 1e-10)
     one = fi.pore_tables(net, fl, DEFAULT)
-    two = jax.vmap(lambda f: fi.pore_tables(net, f, DEFAULT))(driver.stack_fluids([fl, fl]))
-    a, b = np.asarray(one.kappa), np.asarray(two.kappa)[0]
-    np.testing.assert_array_equal(np.where(np.isfinite(a), a, 0.0), np.where(np.isfinite(b), b, 0.0))
+    fls = driver.stack_fluids([fl, fi.paper_fluids(120.0, 1e-10)])
+    two = jax.jit(jax.vmap(lambda f: fi.pore_tables(net, f, DEFAULT)))(fls)
+    three = jax.jit(lambda fs: jax.lax.map(lambda f: fi.pore_tables(net, f, DEFAULT), fs))(fls)
+    inv_ell = 3.0 / np.asarray(net.invasion.radii).sum(axis=1, keepdims=True)   # 1/ℓ per pore
+    vol = np.asarray(net.pore_volume)[:, None]
+
+    def same(x, y):
+        ka, kb = np.asarray(x.kappa), np.asarray(y.kappa)
+        np.testing.assert_array_equal(np.isfinite(ka), np.isfinite(kb))
+        fin = np.isfinite(ka)
+        err = np.abs(kb - ka)[fin] / (np.abs(ka) + inv_ell)[fin]
+        assert err.max() <= 1e-12, (err.max(), np.argwhere(fin)[np.argmax(err)])
+        np.testing.assert_array_equal(np.asarray(x.kind), np.asarray(y.kind))
+        # v_c(κ) carries κ's error: Δv ≈ (∂v/∂κ)Δκ, at most ~1e-12 of the pore volume
+        dv = np.abs(np.asarray(x.capacitor_volume) - np.asarray(y.capacitor_volume))
+        assert np.all(dv <= 1e-12 * np.abs(np.asarray(x.capacitor_volume)) + 1e-11 * vol)
+
+    member = lambda t, i: jax.tree.map(lambda a: a[i], t)  # noqa: E731
+    for other in (two, three):
+        same(one, member(other, 0))
+    same(member(two, 1), member(three, 1))       # the 120° member of both batched paths
 
 
 # --------------------------------------------------------------------------------------
