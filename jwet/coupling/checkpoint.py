@@ -1,8 +1,8 @@
 """Checkpoints of a coupled run: the state as named arrays, and back, bit for bit.
 
-:func:`state_arrays` flattens a :class:`~jwet.coupling.simulate.Coupled` into a dict of
-numpy arrays (the grain state's pytree leaves, the flow state, topology, capillary tables,
-counters); :func:`restore_state` rebuilds the run from them and the run's inputs
+:func:`state_arrays` flattens the :class:`~jwet.coupling.state.CoupledState` of a
+:class:`~jwet.coupling.state.Coupled` into a dict of numpy arrays by path (the grain state's
+pytree leaves, the flow state, topology, capillary tables, counters and status); :func:`restore_state` rebuilds the run from them and the run's inputs
 (packing, fluid, material, options), re-allocating the neighbour list at the saved
 capacity so that the jitted functions see identical shapes. On the same machine and
 software a restarted run then repeats the uninterrupted one bit for bit (tested). The
@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jwet.coupling import simulate as sim
+from jwet.coupling.options import CouplingOptions
+from jwet.coupling.state import Coupled, init_coupled
 from jwet.coupling.rigid_network import flow_network
 from jwet.flow import interface as fi
 from jwet.grains import dynamics as dyn
@@ -26,6 +27,8 @@ from jwet.network import network_geometry
 from jwet.network.triangulate import Topology
 
 _SCALARS = ("step", "cavity_fill_volume", "excess_volume", "retriangulations", "relax_steps", "pushed_invasions")
+#: Counters of the state written since the pure state (absent from older checkpoints: 0 there).
+_NEW_SCALARS = ("capped_relaxations", "status", "error")
 
 
 def _leaf_names(tree) -> list[tuple[str, object]]:
@@ -34,7 +37,7 @@ def _leaf_names(tree) -> list[tuple[str, object]]:
     return [(jax.tree_util.keystr(path).lstrip(".").replace("/", "|"), leaf) for path, leaf in flat]
 
 
-def state_arrays(c: sim.Coupled) -> dict:
+def state_arrays(c) -> dict:
     """The run's state as {name: numpy array} (module docstring). The grain state's leaves
     are named by their pytree path (``grain/position``, ``grain/neighbors.idx``), so that a
     reordered or renamed field is a missing name on restore, never a silent swap."""
@@ -44,10 +47,12 @@ def state_arrays(c: sim.Coupled) -> dict:
     for name, obj in (("flow", c.flow), ("topology", c.topology), ("tables", c.tables)):
         for f in dataclasses.fields(obj):
             out[f"{name}/{f.name}"] = np.asarray(getattr(obj, f.name))
+    for name, leaf in _leaf_names(c.net):
+        out[f"net/{name}"] = np.asarray(leaf)
     out["pore_pressure"] = np.asarray(c.pore_pressure)
     out["initial_positions"] = np.asarray(c.initial_positions)
-    for k in _SCALARS:
-        out[f"scalar/{k}"] = np.asarray(getattr(c, k))
+    for k in _SCALARS + _NEW_SCALARS:
+        out[f"scalar/{k}"] = np.asarray(getattr(c.state, k))
     return out
 
 
@@ -72,15 +77,15 @@ def _take(arrays: dict, name: str, like, source: str, check_shape: bool = True):
 
 
 def restore_state(arrays: dict, packing, fluid: fi.FluidProperties, material=None,
-                  options: sim.CouplingOptions = sim.CouplingOptions(), *, source: str = "checkpoint",
-                  legacy: bool = False) -> sim.Coupled:
+                  options: CouplingOptions = CouplingOptions(), *, source: str = "checkpoint",
+                  legacy: bool = False) -> Coupled:
     """Rebuild a :class:`Coupled` from :func:`state_arrays` and the run's inputs.
 
     Every array is checked against the shape and kind this run needs; a mismatch raises
     :class:`jwet.validate.InputError` naming the array. ``legacy``: the grain leaves are
     stored by position (``grain/000``…, schema 1) and are mapped through this version's
     leaf order (:func:`jwet.io.upgrade_checkpoint`)."""
-    c = sim.init_coupled(packing, fluid, material, options)
+    c = init_coupled(packing, fluid, material, options)
     template = c.grain_state
     names = _leaf_names(template)
     if legacy:
@@ -107,23 +112,34 @@ def restore_state(arrays: dict, packing, fluid: fi.FluidProperties, material=Non
         template = dyn.init_state(c.dem, pos, c.grains, c.material, neighbors=nbrs)
         names = _leaf_names(template)
     treedef = jax.tree.structure(template)
-    c.grain_state = jax.tree.unflatten(treedef, [_take(arrays, f"grain/{n}", leaf, source) for n, leaf in names])
-    fresh = {"flow": c.flow, "topology": c.topology, "tables": c.tables}
-    c.flow = fi.FlowState(**{f.name: _take(arrays, f"flow/{f.name}", getattr(fresh["flow"], f.name), source,
-                                           check_shape=False) for f in dataclasses.fields(fi.FlowState)})
-    c.topology = Topology(**{f.name: _take(arrays, f"topology/{f.name}", getattr(fresh["topology"], f.name), source,
-                                           check_shape=False) for f in dataclasses.fields(Topology)})
-    c.tables = fi.PoreTables(**{f.name: _take(arrays, f"tables/{f.name}", getattr(fresh["tables"], f.name), source,
-                                              check_shape=False) for f in dataclasses.fields(fi.PoreTables)})
-    positions = np.asarray(c.grain_state.position)
-    radii = np.asarray(c.grains.radius)
-    c.geometry = network_geometry(c.topology, positions, radii, c.spec)
-    c.net = flow_network(c.topology, c.geometry, positions, radii, c.spec)
-    c.pore_pressure = _take(arrays, "pore_pressure", c.pore_pressure, source, check_shape=False)
-    c.initial_positions = np.asarray(_take(arrays, "initial_positions", c.initial_positions, source))
-    for k in _SCALARS:
+    st = c.state
+    grain_state = jax.tree.unflatten(treedef, [_take(arrays, f"grain/{n}", leaf, source) for n, leaf in names])
+    fresh = {"flow": st.flow, "topology": st.topology, "tables": st.tables}
+    flow = fi.FlowState(**{f.name: _take(arrays, f"flow/{f.name}", getattr(fresh["flow"], f.name), source,
+                                         check_shape=False) for f in dataclasses.fields(fi.FlowState)})
+    topology = Topology(**{f.name: _take(arrays, f"topology/{f.name}", getattr(fresh["topology"], f.name), source,
+                                         check_shape=False) for f in dataclasses.fields(Topology)})
+    tables = fi.PoreTables(**{f.name: _take(arrays, f"tables/{f.name}", getattr(fresh["tables"], f.name), source,
+                                            check_shape=False) for f in dataclasses.fields(fi.PoreTables)})
+    positions = np.asarray(grain_state.position)
+    radii = np.asarray(st.grains.radius)
+    geometry = network_geometry(topology, positions, radii, c.spec)
+    if any(k.startswith("net/") for k in arrays):     # the gathered network as it was (bit for bit)
+        net = jax.tree.unflatten(jax.tree.structure(st.net),
+                                 [_take(arrays, f"net/{n}", leaf, source, check_shape=False)
+                                  for n, leaf in _leaf_names(st.net)])
+    else:                                               # older checkpoints: gathered again on the host
+        net = flow_network(topology, geometry, positions, radii, c.spec)
+    scalars = {}
+    for k in _SCALARS + _NEW_SCALARS:
+        ref = getattr(st, k)
         if f"scalar/{k}" not in arrays:
+            if k in _NEW_SCALARS:
+                continue
             _refuse(source, f"lacks the state array 'scalar/{k}'")
-        v = arrays[f"scalar/{k}"]
-        setattr(c, k, type(getattr(c, k))(v))
-    return c
+        scalars[k] = jnp.asarray(arrays[f"scalar/{k}"], dtype=ref.dtype)
+    st = dataclasses.replace(
+        st, grain_state=grain_state, flow=flow, topology=topology, tables=tables, geometry=geometry, net=net,
+        pore_pressure=_take(arrays, "pore_pressure", st.pore_pressure, source, check_shape=False),
+        initial_positions=_take(arrays, "initial_positions", st.initial_positions, source), **scalars)
+    return c.with_state(st)

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jwet.coupling import ledger, remesh, step
 from jwet.coupling import simulate as sim
 from jwet.coupling.rigid_network import rigid_flow_network
 from jwet.flow import driver
@@ -186,7 +187,7 @@ def test_fluid_pushed_out_by_grains_invades_the_fronts(tiny_packings):
     shrink = 1.5 * room / vol[inlet].sum()                       # push out 1.5× the fronts' room
     assert shrink < 1.0
     new_vol[inlet] *= 1.0 - shrink
-    st2, paid, excess, pushed = sim._pay_volume_change(st, vol, new_vol, 1e-9, net)
+    st2, paid, excess, pushed = ledger.pay_volume_change(net, st, vol, new_vol, 1e-9)
     assert paid == 0.0 and excess == 0.0
     assert pushed >= front.sum()                                   # every old front filled and invaded
     np.testing.assert_allclose(_held(st2, new_vol), float(st.injected_volume), rtol=1e-12)
@@ -200,10 +201,10 @@ def test_fluid_pushed_out_by_grains_invades_the_fronts(tiny_packings):
     assert int(st2.n_invaded) == int(st.n_invaded) + pushed
 
 
-def _inlet_fan_invaded(c, trap_one_front=False) -> float:
-    """Put ``c`` in a state with fluid in it: the inlet pores invaded, their front neighbours
+def _inlet_fan_invaded(c, trap_one_front=False):
+    """``c`` in a state with fluid in it: the inlet pores invaded, their front neighbours
     half full (one of them trapped, if asked), the ledger equal to the fluid held. Returns
-    the held volume [m³]."""
+    (the new Coupled, the held volume [m³])."""
     from jwet.flow import trapping as tr
 
     net = c.net
@@ -216,9 +217,9 @@ def _inlet_fan_invaded(c, trap_one_front=False) -> float:
         state[np.flatnonzero(fronts)[0]] = tr.TRAPPED
     v = np.where(fronts, 0.5 * vol, 0.0)
     held = float(v.sum() + vol[inlet].sum())
-    c.flow = dataclasses.replace(st, pore_state=state, front_volume=v, injected_volume=held,
-                                 invaded_volume=float(vol[inlet].sum()))
-    return held
+    flow = dataclasses.replace(st, pore_state=jnp.asarray(state), front_volume=jnp.asarray(v),
+                               injected_volume=jnp.asarray(held), invaded_volume=jnp.asarray(float(vol[inlet].sum())))
+    return c.with_state(dataclasses.replace(c.state, flow=flow)), held
 
 
 def test_retriangulation_keeps_the_fluid_of_trapped_pores(loose):
@@ -228,9 +229,8 @@ def test_retriangulation_keeps_the_fluid_of_trapped_pores(loose):
     network is the old one: the held volume is unchanged to 1e-12 relative."""
 
     pk, fluid = loose
-    c = sim.init_coupled(pk, fluid)
-    held = _inlet_fan_invaded(c, trap_one_front=True)
-    _, _, net2, st2 = sim._rebuild_network(c, np.asarray(c.grain_state.position))
+    c, held = _inlet_fan_invaded(sim.init_coupled(pk, fluid), trap_one_front=True)
+    _, _, net2, st2 = remesh.rebuild_network(c.system, c.state, np.asarray(c.grain_state.position))
     np.testing.assert_allclose(_held(st2, net2.pore_volume), held, rtol=1e-12)
 
 
@@ -245,19 +245,18 @@ def test_retriangulation_keeps_the_ledger_with_a_pore_of_no_volume(loose):
     from jwet.flow import trapping as tr
 
     pk, fluid = loose
-    c = sim.init_coupled(pk, fluid)
-    _inlet_fan_invaded(c)
+    c, _ = _inlet_fan_invaded(sim.init_coupled(pk, fluid))
     vol = np.asarray(c.net.pore_volume).copy()
     p = np.flatnonzero(np.asarray(c.flow.pore_state) == tr.INVADED)[0]
     vol[p] *= -0.3
-    c.net = dataclasses.replace(c.net, pore_volume=jnp.asarray(vol))
     inv = np.asarray(c.flow.pore_state) == tr.INVADED
-    c.flow = dataclasses.replace(c.flow, invaded_volume=float(vol[inv].sum()))
+    c = c.with_state(dataclasses.replace(c.state, net=dataclasses.replace(c.net, pore_volume=jnp.asarray(vol)),
+                                         flow=dataclasses.replace(c.flow, invaded_volume=jnp.asarray(vol[inv].sum()))))
     def ledger(st):
         return float(np.sum(st.front_volume)) + float(st.invaded_volume)
 
     before = ledger(c.flow)
-    _, _, _, st2 = sim._rebuild_network(c, np.asarray(c.grain_state.position))
+    _, _, _, st2 = remesh.rebuild_network(c.system, c.state, np.asarray(c.grain_state.position))
     np.testing.assert_allclose(ledger(st2), before, rtol=1e-12)
 
 
@@ -273,14 +272,14 @@ def test_network_follows_grains_that_travel_far_in_one_relaxation(loose):
     from jwet.network import network_geometry
 
     pk, fluid = loose
-    c = sim.init_coupled(pk, fluid)
-    _inlet_fan_invaded(c)
+    c, _ = _inlet_fan_invaded(sim.init_coupled(pk, fluid))
     a = np.deg2rad(25.0)
     rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
     x1 = np.asarray(c.grain_state.position) @ rot.T
     assert int(network_geometry(c.topology, x1, np.asarray(c.grains.radius), c.spec).error) != 0
     moved = c.grain_state.replace(position=jnp.asarray(x1))
-    sim._after_relax(c, moved, dyn.RelaxResult(dyn.RelaxOutcome.CONVERGED, 1, 0.0, 0, 0), sim.CouplingOptions())
+    c = c.with_state(step.after_relax(c.system, c.state, moved, dyn.RelaxResult(dyn.RelaxOutcome.CONVERGED, 1, 0.0,
+                                                                                 0, 0), sim.CouplingOptions(), {}))
     assert c.retriangulations >= 2
     assert int(network_geometry(c.topology, x1, np.asarray(c.grains.radius), c.spec).error) == 0
     np.testing.assert_allclose(np.asarray(c.topology.reference_positions), x1)
@@ -297,14 +296,13 @@ def test_fluid_squeezed_out_of_a_trapped_pore_goes_to_the_fronts(loose):
     from jwet.flow import trapping as tr
 
     pk, fluid = loose
-    c = sim.init_coupled(pk, fluid)
-    held = _inlet_fan_invaded(c, trap_one_front=True)
+    c, held = _inlet_fan_invaded(sim.init_coupled(pk, fluid), trap_one_front=True)
     vol = np.asarray(c.net.pore_volume)
     state = np.asarray(c.flow.pore_state)
     trapped = np.flatnonzero(state == tr.TRAPPED)[0]
     new_vol = vol.copy()
     new_vol[trapped] *= 0.25
-    st2, paid, excess, pushed = sim._pay_volume_change(c.flow, vol, new_vol, 1e-9, c.net)
+    st2, paid, excess, pushed = ledger.pay_volume_change(c.net, c.flow, vol, new_vol, 1e-9)
     assert paid == 0.0 and excess == 0.0 and pushed == 0
     v2 = np.asarray(st2.front_volume)
     np.testing.assert_allclose(v2[trapped], new_vol[trapped], rtol=1e-12)
@@ -321,16 +319,16 @@ def test_paying_a_volume_change_keeps_the_ledger_of_filled_pores(loose):
     the invaded pores grown by 1 %: the volume error stays at round-off (1e-13; the sums
     hold ~100 pore volumes) where the reset gives ~1e-7."""
     pk, fluid = loose
-    c = sim.init_coupled(pk, fluid)
-    held = _inlet_fan_invaded(c)
+    c, held = _inlet_fan_invaded(sim.init_coupled(pk, fluid))
     shortfall = 1e-7 * float(c.flow.invaded_volume)
-    c.flow = dataclasses.replace(c.flow, invaded_volume=float(c.flow.invaded_volume) - shortfall,
-                                 injected_volume=held - shortfall)
+    flow = dataclasses.replace(c.flow, invaded_volume=jnp.asarray(float(c.flow.invaded_volume) - shortfall),
+                               injected_volume=jnp.asarray(held - shortfall))
+    c = c.with_state(dataclasses.replace(c.state, flow=flow))
     from jwet.flow import trapping as tr
 
     vol = np.asarray(c.net.pore_volume)
     new_vol = np.where(np.asarray(c.flow.pore_state) == tr.INVADED, 1.01 * vol, vol)
-    st2, paid, excess, pushed = sim._pay_volume_change(c.flow, vol, new_vol, 1e-9, c.net)
+    st2, paid, excess, pushed = ledger.pay_volume_change(c.net, c.flow, vol, new_vol, 1e-9)
     assert excess == 0.0 and pushed == 0
     assert abs(float(st2.volume_error())) < 1e-13
 
@@ -364,7 +362,7 @@ def test_regime_evidence_scales_pressure_by_the_runs_own_surface_tension(moving_
     c = moving_run.final
     ev = sim.regime_evidence(moving_run, pk)
     doubled = dataclasses.replace(c.fluid, surface_tension=2.0 * c.fluid.surface_tension)
-    res2 = dataclasses.replace(moving_run, final=dataclasses.replace(c, fluid=doubled))
+    res2 = dataclasses.replace(moving_run, final=c.with_state(dataclasses.replace(c.state, fluid=doubled)))
     ev2 = sim.regime_evidence(res2, pk)
     for name in ("mean_injection_pressure_star", "min_injection_pressure_star", "final_injection_pressure_star"):
         np.testing.assert_allclose(getattr(ev2, name), 0.5 * getattr(ev, name), rtol=1e-14)

@@ -1,0 +1,164 @@
+"""The coupled run as a pure state, its batches and its sharding (jwet.coupling.step, .state,
+.gather, .ledger, .sharding) on the tiny scene, a few coupling steps each.
+
+* the device gather equals the host gather of jwet.coupling.rigid_network;
+* the coupled step is a pure function of the state (same input, same output; input untouched);
+* a batch of members with different grain counts and different materials equals its
+  members run one by one;
+* a failing member reports (status FAILED, its error bit and reason) while the others finish;
+* the batch sharded over two (forced host) devices equals the unsharded batch.
+"""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jwet.coupling import simulate as sim
+from jwet.coupling.gather import gather_network
+from jwet.coupling.rigid_network import rigid_flow_network
+from jwet.coupling.state import CouplingError
+from jwet.flow import driver
+from jwet.flow import interface as fi
+from jwet.params import GrainMaterial
+from jwet.status import RunStatus
+
+#: Few short relaxations: the checks are about how the pieces are held, not the physics.
+OPTIONS = sim.CouplingOptions(max_coupling_steps=2, max_relax_steps=300)
+
+
+def _leaves(tree):
+    return [np.asarray(a) for a in jax.tree.leaves(tree)]
+
+
+def test_device_gather_equals_the_host_gather(tiny_packings):
+    """The jitted gather (between re-triangulations, no host round trip) builds the same
+    FlowNetwork as the host one: integer and boolean arrays (neighbours, touching throats,
+    masks) exactly; floats to 1e-14 relative (Eq. (2)'s R³ evaluated by XLA and by numpy
+    differ by one rounding: measured 1e-15)."""
+    pk = tiny_packings[0.84]
+    net, (spec, topo, geom) = rigid_flow_network(pk.positions, pk.radii, pk.scene)
+    dev = gather_network(topo, geom, jnp.asarray(pk.positions), jnp.asarray(pk.radii), spec)
+    assert int(np.asarray(net.invasion.closed).sum()) > 0            # touching throats are exercised
+    for a, b in zip(_leaves(net), _leaves(dev)):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(b, a, rtol=1e-14, atol=0)
+        else:
+            np.testing.assert_array_equal(b, a)
+
+
+def test_the_coupled_step_is_pure(tiny_packings):
+    """coupled_step is a function of the state: called twice on the same state it returns
+    identical states (every leaf, bit for bit: same inputs, same compiled code) and the
+    state it was given is unchanged (nothing is edited in place)."""
+    pk = tiny_packings[0.68]
+    fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    c = sim.init_coupled(pk, fluid, options=OPTIONS)
+    before = _leaves(c.state)
+    (one,), _ = sim.coupled_step(c.system, [c.state], OPTIONS)
+    (two,), _ = sim.coupled_step(c.system, [c.state], OPTIONS)
+    assert int(one.state.step) == 1 and one.relax is not None         # the grains were relaxed
+    for a, b in zip(_leaves(one.state), _leaves(two.state)):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(before, _leaves(c.state)):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(np.asarray(one.state.grain_state.position), np.asarray(c.state.grain_state.position))
+
+
+@pytest.fixture(scope="module")
+def mixed_batch(tiny_packings):
+    """Two members padded to one size with different grain counts (φ0 0.84: 222 grains, φ0
+    0.68: 180) and different materials (G 50 and 100 MPa), run as one batch and one by one
+    (each member alone through the same loop, at the same padded layout and time step)."""
+    pks = [tiny_packings[0.84], tiny_packings[0.68]]
+    q = fi.rate_for_capillary_number(0.5, pks[0].scene)
+    fluids = driver.stack_fluids([fi.paper_fluids(t, q) for t in (140.0, 120.0)])
+    mats = [GrainMaterial(), GrainMaterial(shear_modulus=100e6)]
+    members = sim.init_padded(pks, fluids, mats, OPTIONS)
+    batch = sim.run_members(members, OPTIONS)
+    alone = [sim.run_members([m], OPTIONS)[0] for m in members]
+    return pks, mats, batch, alone
+
+
+def test_a_batch_of_packings_and_materials_equals_its_members_alone(mixed_batch):
+    """Same step count and invasions; P_inj to 1e-10 relative and grain positions to 1e-12 m:
+    the batched flow (vmapped flow_chunk) and relaxation (batch_relax, the materials stacked
+    per member) sum in another order than the single calls, so the members agree to
+    round-off grown by the relaxations, not bit for bit."""
+    pks, mats, batch, alone = mixed_batch
+    for pk, mat, b, a in zip(pks, mats, batch, alone):
+        assert int(np.asarray(b.final.grains.active).sum()) == pk.n_grains
+        assert float(b.final.material.shear_modulus) == mat.shear_modulus
+        assert b.final.step == a.final.step == OPTIONS.max_coupling_steps
+        np.testing.assert_array_equal(b.n_invaded, a.n_invaded)
+        np.testing.assert_allclose(b.inlet_pressure, a.inlet_pressure, rtol=1e-10)
+        np.testing.assert_allclose(np.asarray(b.final.grain_state.position),
+                                   np.asarray(a.final.grain_state.position), rtol=0, atol=1e-12)
+
+
+def test_a_failing_member_reports_while_the_others_finish(tiny_packings):
+    """A member whose defending fluid has viscosity NaN (its pressure solve cannot be
+    finite) fails at its first flow advance: status FAILED, the flow's error bit in the
+    state, a reason naming the flow and its error; the other member runs on to the step
+    cap. The statuses stack into one int array."""
+    pk = tiny_packings[0.84]
+    q = fi.rate_for_capillary_number(0.5, pk.scene)
+    bad = dataclasses.replace(fi.paper_fluids(120.0, q), viscosity_defending=float("nan"))
+    fluids = driver.stack_fluids([fi.paper_fluids(140.0, q), bad])
+    good, failed = sim.simulate_batch(pk, fluids, options=OPTIONS)
+    assert good.status is RunStatus.STEP_CAP and good.final.step == OPTIONS.max_coupling_steps
+    assert failed.status is RunStatus.FAILED and "two-phase flow failed at coupling step 1" in failed.reason
+    assert int(failed.final.state.error) & CouplingError.FLOW and failed.final.step == 1
+    statuses = jnp.stack([good.final.state.status, failed.final.state.status])
+    assert statuses.dtype == jnp.int32 and statuses.tolist() == [RunStatus.STEP_CAP, RunStatus.FAILED]
+
+
+_SHARDED = textwrap.dedent("""
+    import json, sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    from jwet import io
+    from jwet.coupling import simulate as sim
+    from jwet.flow import driver, interface as fi
+    assert jax.device_count() == 2, jax.devices()
+    pk = io.load_packing(sys.argv[1])
+    q = fi.rate_for_capillary_number(0.5, pk.scene)
+    fluids = driver.stack_fluids([fi.paper_fluids(t, q) for t in (140.0, 120.0)])
+    o = sim.CouplingOptions(max_coupling_steps=2, max_relax_steps=300)
+    out = {}
+    for shard in (True, False):
+        res = sim.simulate_batch(pk, fluids, options=o, shard=shard)
+        out[str(shard)] = [dict(n=r.n_invaded.tolist(), p=r.inlet_pressure.tolist(),
+                                x=np.asarray(r.final.grain_state.position).tolist()) for r in res]
+    print("RESULT" + json.dumps(out))
+""")
+
+
+def test_the_sharded_batch_equals_the_unsharded_one(tiny_packings, tmp_path):
+    """Two members on two forced host devices (XLA_FLAGS=--xla_force_host_platform_device_count=2,
+    in a subprocess: the flag must be set before JAX starts): the batch axis sharded one
+    member per device gives the unsharded batch's invasions, P_inj and positions to 1e-12
+    relative (the partitioned program may fuse differently; measured: identical)."""
+    from jwet import io
+
+    path = io.save_packing(tmp_path / "packing.h5", tiny_packings[0.84])
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               PYTHONPATH=str(Path(sim.__file__).parents[2]) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    run = subprocess.run([sys.executable, "-c", _SHARDED, str(path)], env=env, capture_output=True, text=True,
+                         timeout=1800)
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = json.loads(run.stdout.split("RESULT", 1)[1])
+    for s, u in zip(out["True"], out["False"]):
+        assert s["n"] == u["n"]
+        np.testing.assert_allclose(s["p"], u["p"], rtol=1e-12)
+        np.testing.assert_allclose(s["x"], u["x"], rtol=1e-12, atol=0)
