@@ -52,7 +52,10 @@ B = 1), and the public names of the coupling.
 
 from __future__ import annotations
 
+import dataclasses
 import time as _time
+
+import jax.numpy as jnp
 
 from jwet.coupling.measures import cavity_radius, measures
 from jwet.coupling.options import MAX_REBUILDS_PER_STEP, CouplingOptions, SimulationError
@@ -81,6 +84,14 @@ def _added(a: dict, b: dict) -> dict:
     return {k: a.get(k, 0.0) + b.get(k, 0.0) for k in {**a, **b}}
 
 
+def _continued(c: Coupled) -> Coupled:
+    """A member at a state that ended by the step cap or a stop (a checkpoint of a finished
+    leg) runs on: its status goes back to RUNNING (a breakthrough or a failure stays)."""
+    if c.status in (RunStatus.STEP_CAP, RunStatus.STOPPED):
+        return c.with_state(dataclasses.replace(c.state, status=jnp.int32(int(RunStatus.RUNNING))))
+    return c
+
+
 def run_members(members: list[Coupled], options: CouplingOptions, *, save: SaveAt | None = None, progress=None,
                 checkpoint=None, stop=None, throw: bool = False, shard: bool = True) -> list[SimulationResult]:
     """The run loop of 1..B members of one :class:`System` (module docstring of :mod:`.step`).
@@ -97,6 +108,7 @@ def run_members(members: list[Coupled], options: CouplingOptions, *, save: SaveA
     """
     save = default_save(options) if save is None else save
     system = members[0].system
+    members = [_continued(m) for m in members]
     recs = [Recorder(m, save) for m in members]
     capacity = None
     t0 = _time.perf_counter()

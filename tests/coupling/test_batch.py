@@ -42,8 +42,9 @@ def _leaves(tree):
 def test_device_gather_equals_the_host_gather(tiny_packings):
     """The jitted gather (between re-triangulations, no host round trip) builds the same
     FlowNetwork as the host one: integer and boolean arrays (neighbours, touching throats,
-    masks) exactly; floats to 1e-14 relative (Eq. (2)'s R³ evaluated by XLA and by numpy
-    differ by one rounding: measured 1e-15)."""
+    masks) exactly; floats to 1e-12 relative: XLA's compiled arithmetic rounds otherwise
+    than the eager calls of the host gather (Eq. (2)'s R³: 1 ulp; the inscribed radius, a
+    quadratic root with cancellation: measured 5.4e-14 relative)."""
     pk = tiny_packings[0.84]
     net, (spec, topo, geom) = rigid_flow_network(pk.positions, pk.radii, pk.scene)
     dev = gather_network(topo, geom, jnp.asarray(pk.positions), jnp.asarray(pk.radii), spec)
@@ -51,7 +52,7 @@ def test_device_gather_equals_the_host_gather(tiny_packings):
     for a, b in zip(_leaves(net), _leaves(dev)):
         assert a.shape == b.shape and a.dtype == b.dtype
         if a.dtype.kind == "f":
-            np.testing.assert_allclose(b, a, rtol=1e-14, atol=0)
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=0)
         else:
             np.testing.assert_array_equal(b, a)
 
