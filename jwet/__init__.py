@@ -9,7 +9,8 @@ precision; entry points check that ``jax_enable_x64`` is on (see :mod:`jwet.conf
 
 Importing ``jwet`` (or the light modules :mod:`jwet.validate`, :mod:`jwet.scene`,
 :mod:`jwet.status`) does not import JAX: the command line checks its inputs before the
-heavy imports. The names below are loaded on first use.
+heavy imports. The names below are loaded on first use; ``jwet.sweep(grid, out)`` runs a
+sweep (:mod:`jwet.sweep`, a callable package).
 """
 
 __version__ = "0.1.0"
@@ -19,6 +20,10 @@ _LAZY = {"require_x64": "jwet.config", "x64_enabled": "jwet.config", "Scene": "j
 
 
 def __getattr__(name):
+    if name == "sweep":
+        import importlib
+
+        return importlib.import_module("jwet.sweep")
     if name in _LAZY:
         import importlib
 
@@ -27,4 +32,4 @@ def __getattr__(name):
 
 
 def __dir__():
-    return sorted(list(globals()) + list(_LAZY))
+    return sorted(list(globals()) + list(_LAZY) + ["sweep"])

@@ -674,6 +674,8 @@ def build_parser() -> argparse.ArgumentParser:
     from jwet.cli_plot import add_parsers as add_plot_parsers  # jwet plot, jwet animate
 
     add_plot_parsers(sub)
+    from jwet.cli_sweep import add_parsers as add_sweep_parsers  # jwet sweep
+    add_sweep_parsers(sub)
     return parser
 
 

@@ -11,8 +11,11 @@ Layout (SI units; θ in degrees)::
                           run.h5 file (:func:`jwet.io.save_simulation`): its attributes and
                           /steps, /measures, /snapshots, /flow, /events, /grains
 
-so a reader of one run reads a member unchanged, and a future ``jwet sweep`` writes the
-same file. :func:`write_sweep` builds it from run.h5 paths or from
+so a reader of one run reads a member unchanged. ``jwet sweep`` (:mod:`jwet.sweep.file`)
+writes the same layout with more: the full grid (θ, φ0, seed, μ, G of each member), the
+stacked member statuses ``/status`` (0: not run yet) and only the finished members' groups;
+:func:`load_sweep` reads both kinds (``Sweep.status`` is None for a file of
+:func:`write_sweep`). :func:`write_sweep` builds it from run.h5 paths or from
 :func:`jwet.coupling.simulate.simulate_batch` results; :func:`load_sweep` and
 :func:`load_run` read a sweep or a single run.h5 into :class:`Member` records.
 """
@@ -134,6 +137,8 @@ class Sweep:
     phi0s: np.ndarray
     index: np.ndarray
     path: str = ""
+    status: np.ndarray | None = None     #: (n,) RunStatus codes of all members (jwet sweep files)
+    names: list | None = None            #: all member names, in grid order (jwet sweep files)
 
     def cell(self, i_theta: int, i_phi: int):
         """The members at grid cell (i_θ, i_φ) (a list: a cell may be repeated or empty)."""
@@ -175,9 +180,13 @@ def load_sweep(path) -> Sweep:
         raise ValueError(f"{path} is neither a jwet run nor a sweep file (kind = {k!r})")
     with h5py.File(path, "r") as f:
         names = json.loads(_decode(f.attrs["member_names"]))
-        members = [_read_member(f, f"members/{n}", str(path), n) for n in names]
-        return Sweep(members, np.array(f["grid/contact_angle"]), np.array(f["grid/phi0"]),
-                     np.array(f["grid/index"]), str(path))
+        held = f.get("members", {})
+        present = [k for k, n in enumerate(names) if n in held]     # a jwet sweep file holds the finished ones
+        members = [_read_member(f, f"members/{names[k]}", str(path), names[k]) for k in present]
+        index = np.array(f["grid/index"])[present] if present else np.zeros((0, 2), int)
+        status = np.array(f["status"]) if "status" in f else None
+        return Sweep(members, np.array(f["grid/contact_angle"]), np.array(f["grid/phi0"]), index, str(path),
+                     status=status, names=names)
 
 
 def _member_name(theta: float, phi0: float, taken: set) -> str:
