@@ -7,10 +7,11 @@ early is reported) on one packing of the scene (φ0 0.84, seed 7), θ spread ove
 100°–160°, the paper's material and Ca* = 0.5. For each batch size B:
 
 * ``sweep``: :func:`jwet.sweep.run.sweep` of B members with ``batch_size = B`` (one batched
-  call; the sweep file written), run twice: the first call's extra time is the compile time
-  (``compile_s`` = first − second), the second is the run time;
-* ``loop``: the same B members through ``simulate`` one after the other, after one warm-up
-  member (its time minus a warm member's is the loop's compile time).
+  call; the sweep file written), first a 1-step warm-up sweep of the same members (it
+  compiles every shape; ``compile_s`` = its time − one step of the timed sweep), then the
+  timed sweep of ``--steps`` steps;
+* ``loop``: the same B members through ``simulate`` one after the other, after a 1-step
+  warm-up member (``compile_s`` likewise).
 
 Member-runs per hour = B / run time × 3600; ``batch_efficiency`` = loop time / sweep time
 for the same B members (> 1: the batch is faster). Side by side in one process, so the ratio
@@ -22,6 +23,7 @@ holds under load (the load average is recorded). JSON in benchmarks/results/swee
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -66,20 +68,22 @@ def bench_scene(scene_name: str, batches, steps: int, log) -> dict:
             thetas = tuple(float(x) for x in np.round(np.linspace(100.0, 160.0, b), 6)) if b > 1 else (120.0,)
             grid = SweepGrid(scene=scene, ca=0.5, contact_angle=thetas, phi0=(0.84,), seed=(7,), batch_size=b,
                              options={"max_coupling_steps": steps, "time_step": dt})
+            warm_grid = SweepGrid(scene=scene, ca=0.5, contact_angle=thetas, phi0=(0.84,), seed=(7,), batch_size=b,
+                                  options={"max_coupling_steps": 1, "time_step": dt})
             walls = []
-            for rep in range(2):
+            for rep, g in enumerate((warm_grid, grid)):     # a 1-step warm-up (compiles), then the timed sweep
                 out = Path(tmp) / f"{scene_name}_b{b}_{rep}"
-                for spec in grid.members():
+                for spec in g.members():
                     p = packing_path(out, spec)
                     if not p.exists():
                         io.save_packing(p, pk)
                 t = time.perf_counter()
-                outcome = sweep(grid, out)
+                outcome = sweep(g, out)
                 walls.append(time.perf_counter() - t)
             statuses = [int(s) for s in outcome.status]
-            # the loop: one warm-up member, then the B members one by one
+            # the loop: a 1-step warm-up member (compiles), then the B members one by one
             t = time.perf_counter()
-            sim.simulate(pk, fi.paper_fluids(130.0, q), None, options)
+            sim.simulate(pk, fi.paper_fluids(130.0, q), None, dataclasses.replace(options, max_coupling_steps=1))
             warm_s = time.perf_counter() - t
             t = time.perf_counter()
             loop_steps = []
@@ -87,10 +91,13 @@ def bench_scene(scene_name: str, batches, steps: int, log) -> dict:
                 r = sim.simulate(pk, fi.paper_fluids(th, q), None, options)
                 loop_steps.append(int(r.time.size))
             loop_s = time.perf_counter() - t
+            per_step_sweep = walls[1] / steps
+            per_step_loop = loop_s / (b * steps)
             row = {"batch_size": b, "members": b, "coupling_steps_per_member": steps,
-                   "sweep_first_call_s": walls[0], "sweep_run_s": walls[1],
-                   "sweep_compile_s": max(walls[0] - walls[1], 0.0),
-                   "loop_run_s": loop_s, "loop_compile_s": max(warm_s - loop_s / b, 0.0),
+                   "sweep_warmup_1step_s": walls[0], "sweep_run_s": walls[1],
+                   "sweep_compile_s": max(walls[0] - per_step_sweep, 0.0),
+                   "loop_warmup_1step_s": warm_s, "loop_run_s": loop_s,
+                   "loop_compile_s": max(warm_s - per_step_loop, 0.0),
                    "sweep_member_runs_per_hour": b / walls[1] * 3600.0,
                    "loop_member_runs_per_hour": b / loop_s * 3600.0,
                    "batch_efficiency": loop_s / walls[1],

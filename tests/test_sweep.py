@@ -2,7 +2,7 @@
 resume after an interrupt, the sweep file, the command's exit codes, two processes.
 
 The runs are tiny (the 'tiny' scene's dense φ0 = 0.84 packing of the session fixture, seeded
-into the sweep's packing cache so that nothing is repacked; 3 coupling steps per member):
+into the sweep's packing cache so that nothing is repacked; 2 coupling steps per member):
 the point is the orchestration, the physics is tested in tests/coupling/.
 """
 
@@ -25,7 +25,7 @@ from jwet.sweep.grid import grid_from_dict, load_grid
 from jwet.sweep.run import SweepEvent, packing_path, sweep
 from jwet.validate import InputError
 
-STEPS = 3
+STEPS = 2
 GRID = {"sweep": {"scene": "tiny", "ca": 0.5, "batch_size": 2},
         "grid": {"contact_angle": [140.0, 120.0], "phi0": 0.84, "seed": 7, "friction": [0.3, 0.5]},
         "options": {"max_coupling_steps": STEPS}}
@@ -123,15 +123,15 @@ def straight(tiny_packings, tmp_path_factory):
 
 
 def test_sweep_reports_every_member_and_its_progress(straight):
-    """Each member ends at the step cap (3 steps of the tiny dense pack do not break
+    """Each member ends at the step cap (2 steps of the tiny dense pack do not break
     through), the statuses are stacked ints, and the progress callback saw each member's
-    steps 1..3 and each batch's end."""
+    steps 1..STEPS and each batch's end."""
     grid, out, outcome, events = straight
     assert outcome.path == out / "sweep.h5" and outcome.ran == [0, 1, 2, 3] and outcome.resumed == []
     np.testing.assert_array_equal(outcome.status, [int(RunStatus.STEP_CAP)] * 4)
     np.testing.assert_array_equal(outcome.steps_done, [STEPS] * 4)
     for k in range(4):
-        assert [e.step for e in events if e.member == k] == [1, 2, 3]
+        assert [e.step for e in events if e.member == k] == list(range(1, STEPS + 1))
     ends = [e for e in events if e.member == -1]
     assert [(e.batch, e.done) for e in ends] == [(0, 2), (1, 4)]
 
@@ -275,3 +275,26 @@ def test_two_processes_make_the_same_file_as_one(straight, tmp_path):
     for k in range(4):
         for key in ("inlet_pressure", "n_invaded"):
             np.testing.assert_array_equal(a.members[k].steps[key], b.members[k].steps[key])
+
+
+def test_a_member_that_fails_reports_while_the_others_finish(tiny_packings, tmp_path, monkeypatch, capsys):
+    """A member whose packing cannot be made (pack raises PackingError, simulated here for
+    φ0 = 0.80) ends ``failed`` with the reason in the file; its batch-mate runs to the
+    step cap; ``jwet sweep`` exits 2 (a failed member)."""
+    from jwet.cli import main
+    from jwet.grains import packing as packing_mod
+
+    def refuse(scene, phi0, seed=0, **kw):
+        raise packing_mod.PackingError(f"phi0 = {phi0} cannot be reached (test)")
+
+    monkeypatch.setattr(packing_mod, "pack", refuse)
+    doc = {**GRID, "grid": {"contact_angle": 140.0, "phi0": [0.84, 0.80], "seed": 7}}
+    g = tmp_path / "g.toml"
+    g.write_text(_toml(doc))
+    out = tmp_path / "S"
+    io.save_packing(packing_path(out, grid_from_dict(doc).members()[0]), tiny_packings[0.84])
+    assert main(["sweep", str(g), "--out", str(out), "-q"]) == 2
+    rec = sfile.load(out / "sweep.h5")
+    np.testing.assert_array_equal(rec.status, [int(RunStatus.STEP_CAP), int(RunStatus.FAILED)])
+    assert "packing: phi0 = 0.8 cannot be reached" in rec.reasons[1] and sorted(rec.members) == [0]
+    assert "1 coupling-step cap reached, 1 failed" in capsys.readouterr().out

@@ -114,9 +114,9 @@ def _resume_state(target: Path, grid: SweepGrid, sid: str, n: int):
     if not target.exists():
         return status, steps, reasons, sources
     rec = sf.load(target, "earlier sweep file")
-    if rec.sweep_id != sid or not rec.grid.same_runs(grid):
+    if not rec.grid.same_runs(grid):
         raise InputError(f"{str(target)!r} holds another sweep (another grid): choose another --out, or remove it")
-    if rec.grid.batch_size != grid.batch_size:
+    if rec.grid.batch_size != grid.batch_size or rec.sweep_id != sid:
         raise InputError(f"{str(target)!r} was run with batch_size {rec.grid.batch_size}, not {grid.batch_size}: "
                          "resume with the same batch size (the batches fix each member's time step and padding)")
     for k in sf.sources_of(rec):
@@ -175,10 +175,17 @@ def _member_progress(callback, j, n_batches, specs, done, total):
         slot = seen.setdefault(id(c), len(seen))
         if slot >= len(specs):
             return
-        flow = getattr(c, "flow", None)
-        n_inv = int(getattr(flow, "n_invaded", -1)) if flow is not None else -1
-        callback(SweepEvent(j, n_batches, specs[slot].index, int(getattr(c, "step", -1)), n_inv, done(), total))
+        callback(SweepEvent(j, n_batches, specs[slot].index, _scalar(c, "step"), _scalar(getattr(c, "flow", None),
+                                                                                      "n_invaded"), done(), total))
     return f
+
+
+def _scalar(obj, name) -> int:
+    """``int(obj.name)``, or -1 where the engine's state has no such scalar."""
+    try:
+        return int(getattr(obj, name))
+    except (AttributeError, TypeError, ValueError):
+        return -1
 
 
 def sweep(grid, out, *, progress: Callable[[SweepEvent], None] | None = None, verbose: bool = False,
