@@ -163,11 +163,12 @@ def test_batched_members_equal_the_members_run_one_by_one(straight, tiny_packing
         assert json.loads(m.attrs["material"])["friction"] == spec.friction
 
 
-def test_sweep_file_round_trips(straight):
+def test_sweep_file_round_trips(straight, tmp_path):
     """load() gives back the grid, the statuses, the steps and one run record per member
     (run.h5's layout: the reader of one run reads a member), and jwet plot's reader reads
-    the same file."""
+    the same file (``jwet plot`` draws from it)."""
     from jwet.analysis.sweepfile import load_sweep
+    from jwet.cli import main
 
     grid, out, outcome, _ = straight
     rec = sfile.load(out / "sweep.h5")
@@ -183,6 +184,9 @@ def test_sweep_file_round_trips(straight):
     assert len(sw.members) == 4 and sw.index.shape == (4, 2)
     np.testing.assert_array_equal(sw.status, outcome.status)
     assert sorted(set(sw.contact_angles)) == [120.0, 140.0]
+    assert main(["plot", str(out / "sweep.h5"), "--out", str(tmp_path), "--figures", "1", "4"]) == 0
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == ["fig1_sweep_morphology.png",
+                                                               "fig4_sweep_phase_diagram.png"]
 
 
 def test_an_interrupted_sweep_resumed_equals_one_run_straight_through(straight, tiny_packings, tmp_path):

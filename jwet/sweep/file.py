@@ -84,7 +84,8 @@ def write(path, grid: SweepGrid, status, steps_done, sources: dict, *, sweep_id:
     opened: dict = {}
     try:
         with io.atomic_h5(path) as f:
-            io.stamp(f, "sweep")
+            io.stamp(f, "sweep", "coupled runs over a θ × φ0 × seed × μ × G grid (jwet sweep): the grid, the "
+                     "members' statuses, one group per finished member with run.h5's layout")
             f.attrs["grid"] = io.to_json(grid.to_dict())
             f.attrs["axes"] = json.dumps(list(AXES))
             f.attrs["n_members"] = len(specs)
