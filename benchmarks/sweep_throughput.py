@@ -40,7 +40,7 @@ def _load():
         return None
 
 
-def bench_scene(scene_name: str, batches, steps: int, log) -> dict:
+def bench_scene(scene_name: str, batches, steps: int, log, on_row=None) -> dict:
     import jax
     import numpy as np
 
@@ -104,6 +104,8 @@ def bench_scene(scene_name: str, batches, steps: int, log) -> dict:
                    "member_statuses": statuses, "sweep_steps_done": [int(s) for s in outcome.steps_done],
                    "loop_steps_done": loop_steps, "load_avg_after": _load()}
             rows.append(row)
+            if on_row is not None:
+                on_row(rows)
             log(f"  B={b:3d}: sweep {walls[1]:7.1f} s run (+{row['sweep_compile_s']:.0f} s compile), loop "
                 f"{loop_s:7.1f} s -> {row['sweep_member_runs_per_hour']:8.0f} vs {row['loop_member_runs_per_hour']:8.0f} "
                 f"member-runs/h, efficiency {row['batch_efficiency']:.2f}, load {_load()}")
@@ -133,12 +135,20 @@ def main(argv=None) -> int:
               "jax": jax.__version__, "load_avg_start": _load(),
               "notes": "side by side in one process; efficiency = loop time / batched sweep time for the same members",
               "scenes": []}
-    for name in args.scenes:
-        result["scenes"].append(bench_scene(name, args.batches, args.steps, log))
-    result["wall_s"] = time.perf_counter() - t0
-    result["load_avg_end"] = _load()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1))
+
+    def write(partial_rows=None, name=None):       # after every row: a run cut short keeps what it measured
+        doc = dict(result)
+        if partial_rows is not None:
+            doc["scenes"] = result["scenes"] + [{"scene": name, "rows": partial_rows, "partial": True}]
+        doc["wall_s"] = time.perf_counter() - t0
+        doc["load_avg_end"] = _load()
+        Path(args.out).write_text(json.dumps(doc, indent=1))
+
+    for name in args.scenes:
+        result["scenes"].append(bench_scene(name, args.batches, args.steps, log,
+                                            on_row=lambda rows, name=name: write(rows, name)))
+        write()
     log(f"wrote {args.out} ({result['wall_s']:.0f} s)")
     return 0
 
