@@ -21,6 +21,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+#: Seconds without a heartbeat before the runtime declares a process dead (JAX's default, 100 s,
+#: killed both processes of a two-process sweep on a 2-core machine at load 23 while they compiled).
+HEARTBEAT_TIMEOUT_S = 3600
+
 #: Seconds a process waits at the barrier for the others to finish their parts.
 BARRIER_TIMEOUT_S = 7 * 24 * 3600
 
@@ -32,7 +36,7 @@ def initialize(coordinator_address: str | None = None, num_processes: int | None
     import jax
 
     jax.distributed.initialize(coordinator_address=coordinator_address, num_processes=num_processes,
-                               process_id=process_id)
+                               process_id=process_id, heartbeat_timeout_seconds=HEARTBEAT_TIMEOUT_S)
     return jax.process_index(), jax.process_count()
 
 

@@ -249,6 +249,7 @@ def sweep(grid, out, *, progress: Callable[[SweepEvent], None] | None = None, ve
                 todo.append(s)
             except PackingError as err:      # this member reports; the batch goes on without it
                 status[s.index], reasons[s.index] = int(RunStatus.FAILED), f"packing: {err}"
+                ran.append(s.index)
         if not todo:
             sf.write(target, grid, status, steps, sources, sweep_id=sid, part=part, reasons=reasons)
             continue
