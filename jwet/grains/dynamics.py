@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jwet.grains import kernel
 from jwet.grains import neighbors as nb
 from jwet.grains.contact import pair_contacts, safe_norm
 from jwet.grains.state import GrainError, Grains, GrainState, bead_inertia, bead_mass, check_error
@@ -258,24 +259,27 @@ def finish(dem: DEM, state: GrainState, drifted, neighbors, grains: Grains, mate
         lambda h: h,
         state.pair_history,
     )
-    force, torque, pairs, walls = evaluate(dem, position, v_half, w_half, pair_history, state.wall_history,
-                                           neighbors, grains, material, dt, external_force, external_torque)
+    forces = kernel.step_forces(
+        position, v_half, w_half, pair_history, state.wall_history, neighbors.idx, grains.radius, active,
+        1.0 / m, grains.radius**2 / inertia, dem.inner_radius, dem.outer_radius,
+        material.effective_young_modulus, material.effective_shear_modulus, material.friction, dt,
+        external_force, external_torque)
     alpha = material.local_damping
-    force_d = cundall_damping(force, v_half, alpha)
-    torque_d = cundall_damping(torque, w_half, alpha)
+    force_d = cundall_damping(forces.force, v_half, alpha)
+    torque_d = cundall_damping(forces.torque, w_half, alpha)
     velocity = jnp.where(active[:, None], v_half + half * force_d / m[:, None], 0.0)
     spin = jnp.where(active, w_half + half * torque_d / inertia, 0.0)
 
-    err = _error_bits(position, velocity, force, pairs, walls, grains, m, inertia, neighbors.idx, dt)
+    ratio, err = kernel.ratio_and_error(position, velocity, forces, active, dt)
     new = GrainState(
         position=position, velocity=velocity, spin=spin, angle=angle, force=force_d, torque=torque_d,
-        pair_history=pairs["history"], wall_history=walls["history"], neighbors=neighbors,
-        unbalanced_ratio=unbalanced_force_ratio(force, pairs, walls, active),
-        error=state.error | err, step=state.step + 1,
+        pair_history=forces.pair_history, wall_history=forces.wall_history, neighbors=neighbors,
+        unbalanced_ratio=ratio, error=state.error | err, step=state.step + 1,
     )
     rejected = state.replace(error=state.error | int(GrainError.NEIGHBOR_OVERFLOW))
-    # A scalar predicate: a real branch (no copy of the whole state) outside vmap.
-    return jax.lax.cond(overflow, lambda: rejected, lambda: new)
+    # A select per leaf, not a branch: on CPU a lax.cond copies every leaf of the state
+    # on its way out, a select fuses into the fusions that make the new leaves.
+    return jax.tree.map(lambda old, fresh: jnp.where(overflow, old, fresh), rejected, new)
 
 
 def step(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt,
@@ -323,8 +327,9 @@ def run_scan(dem: DEM, state: GrainState, grains: Grains, material: GrainMateria
     """Jitted: exactly ``n_steps`` steps with ``lax.scan`` (steps after an error are no-ops)."""
 
     def body(s, _):
-        advance = lambda: step(dem, s, grains, material, dt, external_force, external_torque)  # noqa: E731
-        return jax.lax.cond(s.error != 0, lambda: s, advance), None
+        new = step(dem, s, grains, material, dt, external_force, external_torque)
+        # a select rather than lax.cond, which copies every leaf of the state on CPU
+        return jax.tree.map(lambda old, fresh: jnp.where(s.error != 0, old, fresh), s, new), None
 
     state, _ = jax.lax.scan(body, state, None, length=n_steps)
     return state
