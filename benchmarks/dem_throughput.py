@@ -15,6 +15,16 @@ grains at φ = 0.84 (generating a 26 000-grain DEM packing takes longer than the
 relaxed for a few hundred steps so that it carries contact forces.
 
     python benchmarks/dem_throughput.py [--sizes medium paper large] [--steps 1000] [--no-lammps]
+        [--cpu 0] [--lattice paper]
+
+Threads: the process pins itself to one core (``--cpu``, ``os.sched_setaffinity``) and
+XLA runs single-threaded (``--xla_cpu_multi_thread_eigen=false`` in ``XLA_FLAGS``,
+set before jax is imported), as LAMMPS does (1 MPI rank, ``OMP_NUM_THREADS=1``, same
+process, same core). Both wall time and CPU time (``time.process_time``) of the timed
+runs are recorded: on a shared, oversubscribed machine the wall time mostly measures
+the wait for the core, the CPU time what each code needs; the ratios are given for both.
+``--lattice NAME`` uses the jittered lattice (relaxed 300 steps) for a scene whose DEM
+packing is not cached (making the paper-scene packing can take longer than the run).
 
 Writes benchmarks/results/dem_throughput.json.
 """
@@ -30,7 +40,23 @@ import sys
 import time
 from pathlib import Path
 
-import jax
+
+def _pin(argv):
+    """Pin to one core and make XLA single-threaded, before jax starts its thread pool."""
+    cpu = 0
+    args = list(sys.argv[1:] if argv is None else argv)
+    if "--cpu" in args:
+        cpu = int(args[args.index("--cpu") + 1])
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {cpu})
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
+    os.environ["OMP_NUM_THREADS"] = "1"
+    return cpu
+
+
+PINNED_CPU = _pin(None) if __name__ == "__main__" else None
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
@@ -75,11 +101,11 @@ def lattice_packing(scene, phi0, seed=0):
     return sites, radii
 
 
-def get_packing(name):
+def get_packing(name, lattice=()):
     scene = scene_by_name(name)
     CACHE.mkdir(parents=True, exist_ok=True)
     path = CACHE / f"packing_{name}_{PHI0:.2f}.h5"
-    if name == "large":
+    if name == "large" or (name in lattice and not path.exists()):
         pos, radii = lattice_packing(scene, PHI0)
         return scene, pos, radii, "jittered triangular lattice (see module docstring)"
     if path.exists():
@@ -102,23 +128,28 @@ def time_jwet(scene, positions, radii, n_steps, dtype, settle_steps=0):
         state = dyn.run(dem, state, grains, mat, dt, settle_steps)
     dt_arr = jnp.asarray(dt, dtype)
     t0 = time.perf_counter()
-    warm = dyn.run_scan(dem, state, grains, mat, dt_arr, n_steps)
+    compiled = dyn.run_scan.lower(dem, state, grains, mat, dt_arr, n_steps).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    warm = compiled(state, grains, mat, dt_arr)
     warm.position.block_until_ready()
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    out = dyn.run_scan(dem, warm, grains, mat, dt_arr, n_steps)
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = compiled(warm, grains, mat, dt_arr)
     out.position.block_until_ready()
-    run = time.perf_counter() - t0
+    run, cpu = time.perf_counter() - t0, time.process_time() - c0
     _, _, pairs, walls = dyn.contacts_now(dem, out, grains, mat)
     return dict(
         dtype=jnp.dtype(dtype).name,
         n_grains=int(n),
         n_steps=int(n_steps),
         dt=float(dt),
-        compile_seconds=max(first - run, 0.0),
-        first_call_seconds=first,
+        compile_seconds=compile_s,
+        first_run_seconds=first,
         run_seconds=run,
+        cpu_seconds=cpu,
         particle_steps_per_second=n * n_steps / run,
+        particle_steps_per_cpu_second=n * n_steps / cpu,
         neighbor_capacity=int(out.neighbors.idx.shape[1]),
         contacts=int(np.asarray(pairs["in_contact"]).sum() // 2 + np.asarray(walls["in_contact"]).sum()),
         error=int(out.error),
@@ -131,6 +162,9 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--no-lammps", action="store_true")
     ap.add_argument("--out", default=str(RESULT))
+    ap.add_argument("--cpu", type=int, default=0, help="the core both codes are pinned to")
+    ap.add_argument("--lattice", nargs="*", default=[], help="scenes that use the lattice if no DEM packing is cached")
+    ap.add_argument("--no-float32", action="store_true")
     args = ap.parse_args(argv)
 
     lammps_fn = None
@@ -142,19 +176,22 @@ def main(argv=None):
             print(f"LAMMPS not available ({err}); jwet only", flush=True)
 
     results = []
+    load_before = os.getloadavg()
     for name in args.sizes:
-        scene, pos, radii, how = get_packing(name)
+        scene, pos, radii, how = get_packing(name, args.lattice)
         print(f"{name}: {radii.size} grains", flush=True)
-        settle = 300 if name == "large" else 0
+        settle = 300 if how.startswith("jittered") else 0
         row = dict(scene=name, phi0=PHI0, packing=how, n_grains=int(radii.size))
         r64, pos64 = time_jwet(scene, pos, radii, args.steps, jnp.float64, settle)
         print(f"  jwet float64: {r64['particle_steps_per_second']:.3g} particle-steps/s "
               f"(compile {r64['compile_seconds']:.1f} s, run {r64['run_seconds']:.2f} s, {r64['contacts']} contacts)",
               flush=True)
-        r32, _ = time_jwet(scene, pos, radii, args.steps, jnp.float32, settle)
-        print(f"  jwet float32: {r32['particle_steps_per_second']:.3g} particle-steps/s "
-              f"(compile {r32['compile_seconds']:.1f} s)", flush=True)
-        row["jwet"] = [r64, r32]
+        row["jwet"] = [r64]
+        if not args.no_float32:
+            r32, _ = time_jwet(scene, pos, radii, args.steps, jnp.float32, settle)
+            print(f"  jwet float32: {r32['particle_steps_per_second']:.3g} particle-steps/s "
+                  f"(compile {r32['compile_seconds']:.1f} s)", flush=True)
+            row["jwet"].append(r32)
         if lammps_fn is not None:
             # LAMMPS starts from the configuration jwet timed (after the same settling).
             start = pos if not settle else pos64
@@ -162,11 +199,13 @@ def main(argv=None):
                             outer_radius=scene.outer_radius, dt=r64["dt"], n_steps=args.steps)
             lam.pop("final_positions", None)
             row["lammps"] = lam
-            row["ratio_jwet_float64_over_lammps"] = r64["particle_steps_per_second"] / lam["particle_steps_per_second"]
-            row["ratio_jwet_float32_over_lammps"] = r32["particle_steps_per_second"] / lam["particle_steps_per_second"]
-            print(f"  LAMMPS:       {lam['particle_steps_per_second']:.3g} particle-steps/s; "
-                  f"jwet/LAMMPS = {row['ratio_jwet_float64_over_lammps']:.2f} (float64), "
-                  f"{row['ratio_jwet_float32_over_lammps']:.2f} (float32)", flush=True)
+            for r in row["jwet"]:
+                row[f"ratio_jwet_{r['dtype']}_over_lammps"] = (r["particle_steps_per_second"]
+                                                              / lam["particle_steps_per_second"])
+                row[f"ratio_jwet_{r['dtype']}_over_lammps_cpu_time"] = (r["particle_steps_per_cpu_second"]
+                                                                       / lam["particle_steps_per_cpu_second"])
+            print(f"  LAMMPS:       {lam['particle_steps_per_second']:.3g} particle-steps/s; jwet/LAMMPS "
+                  + ", ".join(f"{k[11:]} {v:.2f}" for k, v in row.items() if k.startswith("ratio_")), flush=True)
         results.append(row)
 
     doc = dict(
@@ -178,6 +217,11 @@ def main(argv=None):
         cpu_count=os.cpu_count(),
         platform=platform.platform(),
         jax_version=jax.__version__,
+        threads=(f"both pinned to core {PINNED_CPU} (os.sched_setaffinity); XLA single-threaded "
+                 f"(XLA_FLAGS={os.environ.get('XLA_FLAGS')}); LAMMPS 1 MPI rank, OMP_NUM_THREADS=1, same process"
+                 if PINNED_CPU is not None else "not pinned (imported, not run as a script)"),
+        load_average_before=load_before,
+        load_average_after=os.getloadavg(),
         command="python benchmarks/dem_throughput.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         results=results,
     )

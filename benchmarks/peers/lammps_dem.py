@@ -141,7 +141,8 @@ def run_lammps_dem(
     timed with the wall clock.
 
     Returns a dict: ``particle_steps_per_second`` (n_grains * n_steps / seconds), ``seconds`` (the
-    timed run), ``n_steps``, ``n_grains``, ``lammps_version``, ``setup_seconds`` (instance, commands,
+    timed run, wall clock), ``cpu_seconds`` and ``particle_steps_per_cpu_second`` (the same run in
+    process CPU time), ``n_steps``, ``n_grains``, ``lammps_version``, ``setup_seconds`` (instance, commands,
     data file and ``run 0``), ``warmup_seconds``, ``commands`` (every LAMMPS command, in order; the
     data file named in ``read_data`` is temporary), ``final_positions`` (N x 2 list, ordered as the
     input, after 2 n_steps steps), ``damping`` (what damped the run), ``threads``, ``mpi_ranks``,
@@ -223,10 +224,10 @@ def run_lammps_dem(
             t1 = time.perf_counter()
             warmup_cmd = f"run {n_steps}"
             lmp.command(warmup_cmd)
-            t2 = time.perf_counter()
+            t2, c2 = time.perf_counter(), time.process_time()
             timed_cmd = f"run {n_steps} pre no post no"
             lmp.command(timed_cmd)
-            t3 = time.perf_counter()
+            t3, c3 = time.perf_counter(), time.process_time()
             commands += [warmup_cmd, timed_cmd]
 
         ids = np.asarray(lmp.numpy.extract_atom("id")).copy()
@@ -246,6 +247,8 @@ def run_lammps_dem(
     return {
         "particle_steps_per_second": n * n_steps / seconds,
         "seconds": seconds,
+        "cpu_seconds": c3 - c2,
+        "particle_steps_per_cpu_second": n * n_steps / (c3 - c2),
         "n_steps": n_steps,
         "n_grains": n,
         "lammps_version": version,

@@ -9,6 +9,9 @@ One step (``fix nve/sphere`` of LAMMPS, half kicks; docs/model.md §R2.2)::
     F_d = F − α |F| sign(v) per degree of freedom          (Cundall local damping)
     v ← v + (Δt/2) F_d/m, ω ← ω + (Δt/2) T_d/I
 
+The forces of a step come from the fused kernel :func:`jwet.grains.kernel.step_forces`
+(same law as :func:`evaluate`, which returns the per-contact dicts for measures).
+
 Quasi-static relaxation runs steps until the unbalanced-force ratio (mean |F| over the
 grains divided by the mean contact force) falls below a tolerance, or a step cap.
 

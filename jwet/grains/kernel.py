@@ -9,25 +9,26 @@ R − δ/2 between grains, R − δ/2 at a wall; docs/model.md §R2.1–R2.2)::
 
 :func:`jwet.grains.dynamics.evaluate` returns every per-contact quantity (dicts over the
 (N, M) slots of the Dense neighbour list) for measures; a time step needs far less: the
-summed force and torque on each grain, the new tangential histories, and five numbers
-for the error bits and the convergence test. This kernel computes only those, and it
-walks the M neighbour slots of the list one column at a time (M is static, ~10), so
-every intermediate is an (N,) vector and XLA fuses a column into one loop over the
-grains instead of one (N, M) loop per output that recomputes the gathers and square
-roots (measured in ``benchmarks/dem_throughput.py``; the layout is the point, not the
-algebra). Two differences from ``evaluate`` in rounding only:
+summed force and torque on each grain, the new tangential histories, and four numbers
+for the error bits and the convergence test. This kernel computes only those: the lanes
+are the M neighbour slots and the two walls, (M + 2, N) with the grain index last; one
+gather of a (9, N) table brings each lane its partner's position, velocity, spin·R,
+radius, 1/m, 1/m + R²/I and activity; the five per-grain sums are one reduction, the
+four scalars two more. The step got 1.4-1.8x faster in CPU time than with ``evaluate``
+at N = 1109 (single thread; benchmarks/dem_throughput.py). Two differences from
+``evaluate``, in rounding only (tests/grains/test_kernel.py):
 
 * F_n = (4/3) E* a δ in closed form (as LAMMPS ``hertz/material`` writes it) instead of
-  the derivative of jax-md's ``soft_sphere`` energy, which costs a ``pow`` per slot;
-  the two agree to a few ulp (test_kernel.py);
-* sums over the slots are taken in column order.
+  the derivative of jax-md's ``soft_sphere`` energy (a ``pow`` per slot);
+* the sums over the slots and walls are taken in one order.
 
 The Dense list is a full list (each contact seen from both grains): the force on j of
 the pair (i, j) is computed again in j's row, with exactly the opposite sign (the scalar
 history is the same from both sides, docs/model.md §R2.2), so no scatter is needed. A
-half list (each pair once, the reaction scattered with a segment sum) halves the contact
-arithmetic but adds a serial scatter and a second pair layout in the state that every
-measure reads; on CPU it did not pay (benchmarks/dem_throughput.py, note in the JSON).
+half list (each pair once, the reaction scattered with a segment sum) would halve the
+contact arithmetic, at the price of a scatter and of a second pair layout in the state,
+which every measure (``evaluate``'s (N, M) dicts, jwet.analysis, jwet.sensitivity) and
+the checkpoints read; it was not tried here.
 """
 
 from __future__ import annotations
@@ -61,11 +62,6 @@ class StepForces(NamedTuple):
     n_contacts: jax.Array
 
 
-def _barrier(x):
-    """Materialize ``x`` here (no fusion across): see :func:`step_forces`."""
-    return jax.lax.optimization_barrier(x)
-
-
 def _guarded_sqrt(x, ok):
     """√x where ``ok`` (finite gradient elsewhere), 0 elsewhere."""
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
@@ -94,9 +90,7 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
     # --- geometry of the pair lanes (M, N): one gather of the partners' properties
     table = jnp.stack([x, y, vx, vy, spin * radius, radius, inv_mass, inv_t, active.astype(dtype)])
     slot = idx.T
-    # Materialized in three stages (lax.optimization_barrier): left to itself XLA fuses
-    # every output with its own copy of the gathers and square roots (~10× the work).
-    partner = _barrier(table[:, jnp.minimum(slot, n - 1)])            # (9, M, N)
+    partner = table[:, jnp.minimum(slot, n - 1)]                      # (9, M, N)
     dx = partner[0] - x
     dy = partner[1] - y
     r2 = dx * dx + dy * dy
@@ -126,8 +120,6 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
     ny = jnp.where(contact, jnp.concatenate([dy / r, sign * y / dist]), 0.0)
     reduced = jnp.concatenate([p_reduced, w_reduced])
     a = _guarded_sqrt(reduced * overlap, contact)
-    overlap, nx, ny, a = _barrier(jnp.stack([overlap, nx, ny, a]))
-    contact = a > 0
     fn = (4.0 / 3.0) * effective_young * a * overlap
     kt = 8.0 * effective_shear * a
     # t = (−n_y, n_x); v_t = (v_i − v_j)·t + ω_i R_i + ω_j R_j (a wall does not move)
@@ -135,7 +127,7 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
           + spin * radius + jnp.concatenate([partner[4], zeros]))
     limit = friction * fn
     history = jnp.concatenate([pair_history.T, wall_history.T])
-    ft = _barrier(jnp.where(contact, jnp.clip(history - kt * vt * dt, -limit, limit), 0.0))
+    ft = jnp.where(contact, jnp.clip(history - kt * vt * dt, -limit, limit), 0.0)
     cfx = -fn * nx - ft * ny
     cfy = -fn * ny + ft * nx
     torque = (radius - 0.5 * overlap) * ft

@@ -36,6 +36,7 @@ from jwet.grains.minimize import fire_relax
 from jwet.grains.state import Grains
 from jwet.params import GrainMaterial
 from jwet.scene import Scene, check_phi0
+from jwet.validate import check_int
 
 
 class PackingError(ValueError):
@@ -128,6 +129,9 @@ def pack(scene: Scene, phi0: float, seed: int = 0, material: GrainMaterial | Non
          max_overlap: float = 0.10, progress: Callable[[str], None] | None = None) -> Packing:
     """A packing of ``scene`` at packing fraction ``phi0``, reproducible from ``seed``.
 
+    ``seed`` must be a non-negative integer (an integral float such as 3.0 is taken as 3);
+    anything else raises :class:`jwet.validate.InputError` before any work.
+
     Args:
       material: grain material (paper values by default); its friction is used in the
         final relaxation only (growth is frictionless).
@@ -144,6 +148,8 @@ def pack(scene: Scene, phi0: float, seed: int = 0, material: GrainMaterial | Non
     """
     require_x64()
     check_phi0(phi0)
+    check_int("seed", seed, lo=0)          # numpy seeds are non-negative integers
+    seed = int(seed)
     material = GrainMaterial() if material is None else material
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)

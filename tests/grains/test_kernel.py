@@ -31,13 +31,17 @@ def _kernel(dem, s, grains, mat, dt, load=None):
 
 def test_closed_form_hertz_equals_soft_sphere_derivative():
     # F_n = (4/3) E* √(R* δ) δ against −dU/dr of jax-md's soft sphere (α = 5/2): same law.
+    # The soft-sphere form works with 1 − r/σ, which carries a rounding error of ~ε σ/δ
+    # relative (ε = 2.2e-16): 7e-11 at δ = 1 nm, σ = 300 µm. The tolerance is 10 ε σ/δ.
     mat = GrainMaterial()
-    reduced = jnp.asarray([75e-6, 60e-6, 130e-6])
-    overlap = jnp.asarray([1e-9, 3e-7, 2e-6])
-    sigma = jnp.asarray([300e-6, 270e-6, 290e-6])
-    ref = hertz_normal_force(sigma - overlap, sigma, mat.effective_young_modulus, reduced)
-    closed = (4.0 / 3.0) * mat.effective_young_modulus * jnp.sqrt(reduced * overlap) * overlap
-    np.testing.assert_allclose(np.asarray(closed), np.asarray(ref), rtol=1e-12)
+    reduced = np.asarray([75e-6, 60e-6, 130e-6])
+    overlap = np.asarray([1e-9, 3e-7, 2e-6])
+    sigma = np.asarray([300e-6, 270e-6, 290e-6])
+    ref = np.asarray(hertz_normal_force(jnp.asarray(sigma - overlap), jnp.asarray(sigma),
+                                        mat.effective_young_modulus, jnp.asarray(reduced)))
+    closed = (4.0 / 3.0) * mat.effective_young_modulus * np.sqrt(reduced * overlap) * overlap
+    rel = np.abs(closed - ref) / ref
+    assert np.all(rel <= 10 * np.finfo(float).eps * sigma / overlap), rel
 
 
 def test_kernel_matches_evaluate_on_a_moving_dense_pack(tiny_packings):

@@ -79,3 +79,14 @@ def test_beyond_jamming_is_refused():
     # crushed packing.
     with pytest.raises(PackingError, match="cannot be reached"):
         pack(scene_by_name("tiny"), 0.89, seed=1)
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, "7", None, True])
+def test_bad_seed_is_refused_before_any_work(seed):
+    # numpy's generators take non-negative integers only; pack() says so in one line
+    # naming the seed (jwet.validate.check_int) instead of a numpy TypeError deep inside.
+    from jwet.validate import InputError
+
+    with pytest.raises(InputError, match="seed"):
+        pack(scene_by_name("tiny"), 0.68, seed=seed)
+
