@@ -15,7 +15,8 @@ are the M neighbour slots and the two walls, (M + 2, N) with the grain index las
 gather of a (9, N) table brings each lane its partner's position, velocity, spin·R,
 radius, 1/m, 1/m + R²/I and activity; the five per-grain sums are one reduction, the
 four scalars two more. The step got 1.4-1.8x faster in CPU time than with ``evaluate``
-at N = 1109 (single thread; benchmarks/dem_throughput.py). Two differences from
+at N = 1109 (one core, single-threaded XLA, the two versions side by side in one
+process, 2026-12-21); against LAMMPS see benchmarks/dem_throughput.py. Two differences from
 ``evaluate``, in rounding only (tests/grains/test_kernel.py):
 
 * F_n = (4/3) E* a δ in closed form (as LAMMPS ``hertz/material`` writes it) instead of
