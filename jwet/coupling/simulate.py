@@ -167,7 +167,7 @@ def simulate(packing, fluid: fi.FluidProperties, material: GrainMaterial | None 
                        throw=throw)[0]
 
 
-def simulate_batch(packing, fluids: fi.FluidProperties, material=None,
+def simulate_batch(packing, fluids: fi.FluidProperties, material: "GrainMaterial | Sequence[GrainMaterial] | None" = None,
                    options: CouplingOptions = CouplingOptions(), *, progress=None,
                    throw: bool = False, save: SaveAt | None = None, stop=None,
                    shard: bool = True) -> list[SimulationResult]:
