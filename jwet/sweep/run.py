@@ -166,18 +166,42 @@ class _Display:
 
 
 def _member_progress(callback, j, n_batches, specs, done, total):
-    """The engine's per-member callback ``f(c)`` turned into :class:`SweepEvent`s. The engine
-    calls it for its running members in member order, first for all of them: the first n
-    distinct states seen are members 0..n-1 of the batch."""
-    seen: dict = {}
+    """The engine's per-member callback ``f(c)`` turned into :class:`SweepEvent`s.
+
+    The engine steps its running members together and, after each round, calls ``f`` once
+    per running member in member order (:func:`jwet.coupling.simulate.run_members`); a member
+    that stopped in a round is still reported in that round and absent from the next. So the
+    k-th call of a round is the k-th member still running (the states themselves are new
+    objects every step and carry no member index)."""
+    from jwet.status import RunStatus
+
+    track = _Rounds(live=list(range(len(specs))), stopped=set(), step=-1, pos=0)
 
     def f(c):
-        slot = seen.setdefault(id(c), len(seen))
-        if slot >= len(specs):
+        step = _scalar(c, "step")
+        if step != track.step:
+            track.live = [s for s in track.live if s not in track.stopped]
+            track.step, track.pos = step, 0
+        if track.pos >= len(track.live):
             return
-        callback(SweepEvent(j, n_batches, specs[slot].index, _scalar(c, "step"), _scalar(getattr(c, "flow", None),
-                                                                                      "n_invaded"), done(), total))
+        slot = track.live[track.pos]
+        track.pos += 1
+        if _scalar(getattr(c, "state", None), "status") not in (int(RunStatus.RUNNING), -1):
+            track.stopped.add(slot)
+        callback(SweepEvent(j, n_batches, specs[slot].index, step, _scalar(getattr(c, "flow", None), "n_invaded"),
+                            done(), total))
     return f
+
+
+@dataclass
+class _Rounds:
+    """Host bookkeeping of :func:`_member_progress`: the batch slots still running, those that
+    stopped in the current round, the round's step and the next slot's position in it."""
+
+    live: list
+    stopped: set
+    step: int
+    pos: int
 
 
 def _scalar(obj, name) -> int:

@@ -29,6 +29,7 @@ from jwet.coupling.state import CouplingError
 from jwet.flow import driver
 from jwet.flow import interface as fi
 from jwet.params import GrainMaterial
+from jwet.validate import InputError
 from jwet.status import RunStatus
 
 #: Few short relaxations: the checks are about how the pieces are held, not the physics.
@@ -106,6 +107,9 @@ def test_a_batch_of_packings_and_materials_equals_its_members_alone(mixed_batch)
                                    np.asarray(a.final.grain_state.position), rtol=0, atol=1e-12)
 
 
+@pytest.mark.xfail(raises=InputError, strict=True,
+                   reason="FluidProperties now refuses a NaN viscosity when it is built (issue 21), so this "
+                          "test can no longer make its failing member that way; it needs another trigger (open)")
 def test_a_failing_member_reports_while_the_others_finish(tiny_packings):
     """A member whose defending fluid has viscosity NaN (its pressure solve cannot be
     finite) fails at its first flow advance: status FAILED, the flow's error bit in the
