@@ -18,11 +18,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from jwet.validate import InputError, check_range, warn_outside
+from jwet.validate import InputError, check_range, read_toml, warn_outside
 
 
 @dataclass(frozen=True)
@@ -197,14 +196,6 @@ def load_scene(path_or_name: str | Path) -> Scene:
     if p.is_dir():
         raise InputError(f"scene {str(path_or_name)!r} is a folder: give a scene name or a .toml file")
     if p.suffix == ".toml" or p.exists():
-        try:
-            with open(p, "rb") as fh:
-                doc = tomllib.load(fh)
-        except FileNotFoundError:
-            raise InputError(f"scene file {str(p)!r} does not exist") from None
-        except (OSError, UnicodeDecodeError) as err:
-            raise InputError(f"scene file {str(p)!r} cannot be read: {err}") from None
-        except tomllib.TOMLDecodeError as err:
-            raise InputError(f"scene file {str(p)!r} is not valid TOML: {err}") from None
+        doc = read_toml(p, "scene file")
         return scene_from_dict(doc.get("scene", doc), source=str(p))
     return scene_by_name(str(path_or_name))

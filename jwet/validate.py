@@ -9,7 +9,9 @@ their values are not known there, and the concrete values were checked where the
 from __future__ import annotations
 
 import math
+import tomllib
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -153,3 +155,18 @@ def check_int(name: str, value, lo: int | None = None, hi: int | None = None, *,
         else:
             raise InputError(f"{name} = {value!r}{_where(source)}: expected an integer")
     check_range(name, value, lo, hi, source=source)
+
+
+def read_toml(path, what: str) -> dict:
+    """The TOML document at ``path``; a missing, unreadable or malformed file raises
+    :class:`InputError` with one line naming ``what`` it was meant to be (e.g. "scene file")."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise InputError(f"{what} {str(p)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"{what} {str(p)!r} cannot be read: {err}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{what} {str(p)!r} is not valid TOML: {err}") from None

@@ -29,11 +29,10 @@ from __future__ import annotations
 
 import itertools
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from jwet.validate import MATERIAL_RANGES, InputError, check_int, check_range
+from jwet.validate import MATERIAL_RANGES, InputError, check_int, check_range, read_toml
 
 #: The grid axes, in member order (slowest first), with their defaults (None: required).
 AXES = ("contact_angle", "phi0", "seed", "friction", "shear_modulus")
@@ -213,13 +212,5 @@ def load_grid(path: str | Path) -> SweepGrid:
     p = Path(path)
     if p.is_dir():
         raise InputError(f"grid file {str(p)!r} is a folder, not a TOML file")
-    try:
-        with open(p, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(f"grid file {str(p)!r} does not exist") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"grid file {str(p)!r} cannot be read: {err}") from None
-    except tomllib.TOMLDecodeError as err:
-        raise InputError(f"grid file {str(p)!r} is not valid TOML: {err}") from None
+    doc = read_toml(p, "grid file")
     return grid_from_dict(doc, source=str(p))
