@@ -4,10 +4,17 @@
 failure or a step cap, appends each chunk's records on the host, reports progress through
 a callback, and raises :class:`FlowError` with a readable message when the method cannot
 go on (a fully trapped front, a singular pressure system, no next event). With
-``raise_on_error=False`` the failed :class:`FlowResult` is returned instead, its
+``throw=False`` the failed :class:`FlowResult` is returned instead, its
 ``status``/``error`` telling what happened. :func:`run_interface_batch` runs a stack of
 :class:`~jwet.flow.interface.FluidProperties` (e.g. several θ) with one vmapped chunk per
-call; a failing member stops alone and reports, the others go on.
+call; a failing member stops alone and reports, the others go on (``throw=False``, the
+default of a batch), or the driver raises naming the member (``throw=True``).
+
+Where ``throw`` acts: on the host, between jitted chunks. Inside a chunk (``flow_chunk``
+under ``jit`` or ``vmap``) nothing raises: a failure sets its bit
+(:class:`jwet.flow.status.FlowError`) and freezes that member's state, and the host reads
+it after the chunk. This is the vmap caveat of equinox's ``error_if``: under ``vmap`` one
+member's error cannot stop only that member by raising, hence the batch default.
 """
 
 from __future__ import annotations
@@ -100,9 +107,19 @@ def _result(store, st, wall, chunk_times) -> FlowResult:
                       error=int(st.error), wall_time=wall, chunk_times=chunk_times)
 
 
+def _failure(res: FlowResult) -> str:
+    """The one-line message of a FAILED result: the layer, where it stopped, its error bits."""
+    from jwet.errors import failure_line
+    from jwet.flow.status import FlowError as Bits
+
+    return failure_line("two-phase flow", res.error, Bits, fi.ERROR_NAMES,
+                        f"at t = {float(res.final.time):.4g} s after {int(res.final.n_steps)} steps "
+                        f"({int(res.final.n_invaded)} pores invaded)")
+
+
 def run_interface(net: fi.FlowNetwork, fluid: fi.FluidProperties, options: fi.FlowOptions = fi.FlowOptions(), *,
                   state: fi.FlowState | None = None, max_steps: int = 100_000, chunk_steps: int = 128,
-                  progress=None, raise_on_error: bool = True) -> FlowResult:
+                  progress=None, throw: bool = True, raise_on_error: bool | None = None) -> FlowResult:
     """Run the dynamics on a rigid network to breakthrough (host loop over jitted chunks).
 
     Args:
@@ -114,9 +131,13 @@ def run_interface(net: fi.FlowNetwork, fluid: fi.FluidProperties, options: fi.Fl
       max_steps: cap on the steps (status ``MAX_STEPS`` when reached).
       chunk_steps: steps per jitted chunk (the host checks status between chunks).
       progress: callable(state) called after each chunk, or None.
-      raise_on_error: raise :class:`FlowError` on a failed run (default) or return it.
+      throw: raise :class:`FlowError` on a failed run (default), one line naming the layer
+        and the error bits; ``False`` returns the result, ``status`` FAILED and ``error``
+        the bits (:class:`jwet.flow.status.FlowError`).
+      raise_on_error: the former name of ``throw`` (wins when given).
     """
     require_x64()
+    throw = throw if raise_on_error is None else raise_on_error
     tables = jax.tree.map(lambda a: a[0], member_tables(net, stack_fluids([fluid]), options))
     st = fi.init_flow(net) if state is None else state
     store = {f: [] for f in _STEP_FIELDS + _EVENT_FIELDS}
@@ -136,9 +157,8 @@ def run_interface(net: fi.FlowNetwork, fluid: fi.FluidProperties, options: fi.Fl
     if int(st.status) == fi.RUNNING:
         st = fi.FlowState(**{**st.__dict__, "status": jax.numpy.int32(fi.MAX_STEPS)})
     res = _result(store, st, _time.perf_counter() - t0, chunk_times)
-    if raise_on_error and res.status == fi.FAILED:
-        raise FlowError(f"two-phase flow stopped at t = {res.final.time:.4g} s after {res.final.n_steps} steps "
-                        f"({res.final.n_invaded} pores invaded): {fi.describe_error(res.error)}")
+    if throw and res.status == fi.FAILED:
+        raise FlowError(_failure(res))
     return res
 
 
@@ -178,11 +198,17 @@ def _batched_chunk(chunk_steps: int, options: fi.FlowOptions, event_capacity: in
 
 
 def run_interface_batch(net: fi.FlowNetwork, fluids: fi.FluidProperties, options: fi.FlowOptions = fi.FlowOptions(),
-                        *, max_steps: int = 100_000, chunk_steps: int = 128, progress=None) -> list[FlowResult]:
+                        *, max_steps: int = 100_000, chunk_steps: int = 128, progress=None,
+                        throw: bool = False) -> list[FlowResult]:
     """Several members (a stacked :class:`FluidProperties`, e.g. over θ) on one network in
     one vmapped chunk per call. Members that stop keep their state (the chunk's loop runs
-    until every member stops or fills its chunk); nothing is raised: each member's result
-    carries its own status and error."""
+    until every member stops or fills its chunk).
+
+    ``throw=False`` (default): nothing is raised; each member's result carries its own
+    status and error bits, and a failed member does not change the others (they run on to
+    their own end, equal to their runs alone). ``throw=True``: :class:`FlowError` after the
+    chunk in which a member first fails, naming the member (``batch member i: …``).
+    """
     require_x64()
     n = int(np.shape(fluids.contact_angle)[0])
     tables = member_tables(net, fluids, options)
@@ -205,6 +231,11 @@ def run_interface_batch(net: fi.FlowNetwork, fluids: fi.FluidProperties, options
             _append(stores[i], jax.tree.map(lambda a, i=i: a[i], rec))
         if progress is not None:
             progress(st)
+        failed = np.flatnonzero(np.asarray(st.status) == fi.FAILED)
+        if throw and failed.size:
+            i = int(failed[0])
+            res = _result(stores[i], jax.tree.map(lambda a, i=i: a[i], st), _time.perf_counter() - t0, chunk_times)
+            raise FlowError(f"batch member {i}: {_failure(res)}")
     wall = _time.perf_counter() - t0
     out = []
     for i in range(n):

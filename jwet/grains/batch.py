@@ -13,7 +13,10 @@ outside the vmap, with a scalar predicate that keeps the ``cond`` a real branch;
 rebuilt before it needed it only sees its rows reordered (its history follows).
 
 One member failing (an error bit) freezes that member; the others go on, and the host
-reports each member's outcome.
+reports each member's outcome (:func:`batch_relax`, ``throw=False``, the default: inside
+the vmapped loop no member can raise without stopping them all, so the failure is
+reported per member; ``throw=True`` raises on the host after the chunk in which a member
+fails, naming it).
 """
 
 from __future__ import annotations
@@ -145,11 +148,15 @@ def batch_relax_chunk(dem: dyn.DEM, states: GrainState, grains: Grains, material
 
 
 def batch_relax(dem: dyn.DEM, states: GrainState, grains: Grains, materials, dt, *, tolerance: float = 1e-4,
-                max_steps: int = 200_000, chunk: int = 5_000, external_force=None, external_torque=None):
+                max_steps: int = 200_000, chunk: int = 5_000, external_force=None, external_torque=None,
+                throw: bool = False):
     """Host driver: relax every member, re-allocating the shared list on overflow.
 
     Returns ``(states, results)`` with one :class:`jwet.grains.dynamics.RelaxResult` per
-    member: a failed member is reported (its error code and message), never hidden.
+    member: a failed member is reported (outcome ``FAILED``, its error bits and message),
+    never hidden, and the others relax on to their own end (``throw=False``, default).
+    ``throw=True`` raises :class:`jwet.grains.dynamics.GrainFailure` after the chunk in
+    which a member first fails (``batch member b: grain dynamics (relax) failed …``).
     """
     n_members = int(states.step.shape[0])
     start = np.asarray(states.step).copy()
@@ -171,6 +178,10 @@ def batch_relax(dem: dyn.DEM, states: GrainState, grains: Grains, materials, dt,
             reallocations += 1
             continue
         steps = np.asarray(states.step) - start
+        bad = np.flatnonzero(codes & ~int(GrainError.NEIGHBOR_OVERFLOW))
+        if throw and bad.size:
+            b = int(bad[0])
+            raise dyn.GrainFailure(f"batch member {b}: {dyn.failure_message(codes[b], 'relax', int(steps[b]))}")
         ratio = np.asarray(states.unbalanced_ratio)
         finished = (codes != 0) | (ratio < tolerance) | (steps >= max_steps)
         todo = ~finished

@@ -18,6 +18,12 @@ grains divided by the mean contact force) falls below a tolerance, or a step cap
 Pure functions of (system, state, grains, material, dt, loads); the host drivers
 (:func:`relax`, :func:`run`) call jitted chunks and handle the neighbour-list overflow
 between them (re-allocate, carry the history over, go on), never truncating a list.
+A failure inside a chunk (non-finite state, unstable step, excessive overlap) sets its
+bit of :class:`~jwet.grains.state.GrainError` and ends the chunk (under ``vmap``: freezes
+that member); the drivers read the bits on the host and, with ``throw=True``, raise
+:class:`GrainFailure` with one line naming the layer and the bits (:func:`failure_message`).
+:func:`relax` reports by default (``throw=False``: the outcome is part of its result, and
+the coupled run reads it), :func:`run` raises by default (it returns only the state).
 
 Reference: Cundall, "Distinct element models of rock and soil structure" (1987) for the
 local damping; LAMMPS ``fix nve/sphere`` and ``fix damping/cundall``.
@@ -37,7 +43,7 @@ import numpy as np
 from jwet.grains import kernel
 from jwet.grains import neighbors as nb
 from jwet.grains.contact import pair_contacts, safe_norm
-from jwet.grains.state import GrainError, Grains, GrainState, bead_inertia, bead_mass, check_error
+from jwet.grains.state import GrainError, Grains, GrainState, bead_inertia, bead_mass
 from jwet.grains.walls import wall_contacts
 from jwet.params import GrainMaterial, rayleigh_time
 
@@ -339,6 +345,26 @@ def run_scan(dem: DEM, state: GrainState, grains: Grains, material: GrainMateria
 
 
 # --------------------------------------------------------------------------- host drivers
+class GrainFailure(FloatingPointError):
+    """The grain dynamics failed (raised by the host drivers with ``throw=True``)."""
+
+
+def failure_message(code: int, where: str, steps: int | None = None) -> str:
+    """One line: the grain layer, the driver, the steps taken and the error bits by name.
+
+    ``NEIGHBOR_OVERFLOW`` is left out: the drivers recover from it on the host."""
+    from jwet.errors import failure_line
+    from jwet.grains.state import _GRAIN_ERROR_NAMES
+
+    fatal = int(code) & ~int(GrainError.NEIGHBOR_OVERFLOW)
+    after = "" if steps is None else f" after {steps} steps"
+    return failure_line(f"grain dynamics ({where})", fatal, GrainError, _GRAIN_ERROR_NAMES, after.strip())
+
+
+def _fatal(code: int) -> int:
+    return int(code) & ~int(GrainError.NEIGHBOR_OVERFLOW)
+
+
 class RelaxOutcome(enum.IntEnum):
     CONVERGED = 0
     CAPPED = 1
@@ -375,14 +401,20 @@ def recover_overflow(dem: DEM, state: GrainState) -> GrainState:
 def relax(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt, *,
           tolerance: float = 1e-4, max_steps: int = 200_000, chunk: int = 5_000,
           external_force=None, external_torque=None, progress: Callable[[int, float], None] | None = None,
-          raise_on_failure: bool = False, check_dt: bool = True):
+          throw: bool = False, check_dt: bool = True, raise_on_failure: bool | None = None):
     """Quasi-static relaxation to an unbalanced-force ratio below ``tolerance``.
 
     Runs jitted chunks of at most ``chunk`` steps; between chunks the host re-allocates
     an overflowed neighbour list (carrying the contact history) and checks the error code.
     ``progress(steps, ratio)`` is called after each chunk. Returns ``(state, RelaxResult)``.
     A time step past the critical one is refused unless ``check_dt=False``.
+
+    A failure (an error bit of :class:`GrainError`): ``throw=False`` (default) returns the
+    state at the failing step and a result with outcome ``FAILED``, the bits in ``error``;
+    ``throw=True`` raises :class:`GrainFailure` (one line: layer, steps, bits).
+    ``raise_on_failure``: the former name of ``throw`` (wins when given).
     """
+    throw = throw if raise_on_failure is None else raise_on_failure
     if check_dt:
         check_time_step(dt, grains, material)
 
@@ -391,8 +423,8 @@ def relax(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, 
 
     state, result = drive_chunks(dem, state, advance, tolerance=tolerance, max_steps=max_steps, chunk=chunk,
                                  progress=progress)
-    if raise_on_failure and result.outcome == RelaxOutcome.FAILED:
-        check_error(result.error, "relax")
+    if throw and result.outcome == RelaxOutcome.FAILED:
+        raise GrainFailure(failure_message(result.error, "relax", result.steps))
     return state, result
 
 
@@ -428,11 +460,15 @@ def drive_chunks(dem: DEM, state: GrainState, advance: Callable[[GrainState, int
 
 
 def run(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt, n_steps: int, *,
-        chunk: int = 5_000, external_force=None, external_torque=None, check_dt: bool = True) -> GrainState:
+        chunk: int = 5_000, external_force=None, external_torque=None, check_dt: bool = True,
+        throw: bool = True) -> GrainState:
     """Exactly ``n_steps`` steps (no convergence test), recovering from overflow on the host.
 
-    Raises ``FloatingPointError`` with the reason if the dynamics fail, ``ValueError`` for
-    a time step past the critical one (unless ``check_dt=False``).
+    If the dynamics fail: ``throw=True`` (default) raises :class:`GrainFailure` (a
+    ``FloatingPointError``) with one line naming the layer and the error bits;
+    ``throw=False`` returns the state at the failing step, its ``error`` holding the bits
+    (``state.step`` tells how far it got). ``ValueError`` for a time step past the
+    critical one (unless ``check_dt=False``).
     """
     if check_dt:
         check_time_step(dt, grains, material)
@@ -444,7 +480,10 @@ def run(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt
         done += int(state.step) - before
         if int(state.error) & GrainError.NEIGHBOR_OVERFLOW:
             state = recover_overflow(dem, state)
-        check_error(state.error, "run")
+        if _fatal(state.error):
+            if throw:
+                raise GrainFailure(failure_message(state.error, "run", done))
+            return state
     return state
 
 

@@ -75,10 +75,12 @@ def fire_chunk(dem: dyn.DEM, state: GrainState, grains, material, dt, dt_max, ma
 
 def fire_relax(dem: dyn.DEM, state: GrainState, grains, material, dt, *, tolerance: float = 1e-4,
                max_steps: int = 200_000, chunk: int = 5_000, dt_max_factor: float = 2.5, external_force=None,
-               progress=None):
+               progress=None, throw: bool = False):
     """Host driver of FIRE with neighbour-list recovery; returns ``(state, RelaxResult)``.
 
-    ``dt`` is the starting (and reference) step; it is checked like any DEM step.
+    ``dt`` is the starting (and reference) step; it is checked like any DEM step. A
+    failure: reported in the result (``throw=False``, default) or raised
+    (:class:`jwet.grains.dynamics.GrainFailure`), as in :func:`jwet.grains.dynamics.relax`.
     """
     if float(material.friction) != 0.0 or float(material.local_damping) != 0.0:
         raise ValueError("FIRE minimises the energy of frictionless, undamped grains: "
@@ -91,5 +93,8 @@ def fire_relax(dem: dyn.DEM, state: GrainState, grains, material, dt, *, toleran
                                    external_force)
         return s
 
-    return dyn.drive_chunks(dem, state, advance, tolerance=tolerance, max_steps=max_steps, chunk=chunk,
-                            progress=progress)
+    state, result = dyn.drive_chunks(dem, state, advance, tolerance=tolerance, max_steps=max_steps, chunk=chunk,
+                                     progress=progress)
+    if throw and result.outcome == dyn.RelaxOutcome.FAILED:
+        raise dyn.GrainFailure(dyn.failure_message(result.error, "FIRE relax", result.steps))
+    return state, result
