@@ -409,6 +409,46 @@ def check_checkpoint_file(path: str | Path, source: str = "--restart") -> dict:
                 run_id=run_id)
 
 
+#: Units of the checkpoint's state arrays, by the last part of their name (``grain/position``
+#: → ``position``); integers, booleans, codes and ratios are "1". A name not here is written
+#: without units, which tests/test_reliability.py catches: add it when a state gains a field.
+STATE_UNITS = {
+    "m": ("position", "reference_position", "initial_positions", "pore_coords", "centres", "radii",
+          "floor_width", "gap", "inner_radius", "inscribed_radius", "reference_open_width", "reference_positions"),
+    "m^3": ("front_volume", "injected_volume", "invaded_volume", "pore_volume", "cavity_fill_volume",
+            "excess_volume", "capacitor_volume", "transmissivity"),
+    "m^3/s": ("front_flux", "pore_volume_rate"),
+    "Pa": ("inlet_pressure", "pressure", "pore_pressure", "entry_pressure", "fill_pressure", "battery"),
+    "s": ("time", "invasion_time"),
+    "m/s": ("velocity",), "rad/s": ("spin",), "rad": ("angle",), "N": ("force", "pair_history", "wall_history"),
+    "N m": ("torque",), "1/m": ("kappa",), "1": ("unbalanced_ratio",),
+}
+_STATE_UNIT_OF = {name: unit for unit, names in STATE_UNITS.items() for name in names}
+
+#: Where each group of the checkpoint's state comes from (the class documents every field).
+_STATE_SOURCES = {"grain": "jwet.grains.state.GrainState", "flow": "jwet.flow.state.FlowState",
+                  "topology": "jwet.network.triangulate.Topology", "tables": "jwet.flow.tables.PoreTables",
+                  "net": "jwet.flow.network.FlowNetwork", "scalar": "jwet.coupling.state.CoupledState"}
+
+
+def _state_units(name: str, arr) -> str | None:
+    leaf = name.rsplit("/", 1)[-1].rsplit(".", 1)[-1]
+    if leaf in _STATE_UNIT_OF:
+        return _STATE_UNIT_OF[leaf]
+    if np.asarray(arr).dtype.kind in "biu":
+        return "1"                        # counts, flags, codes, indices
+    return None
+
+
+def _state_description(name: str) -> str:
+    group, _, leaf = name.partition("/")
+    if group in _STATE_SOURCES and leaf:
+        return f"field {leaf!r} of the run's {_STATE_SOURCES[group]} (see its docstring), by pytree path"
+    return {"pore_pressure": "pressure of each pore as the grains see it (jwet.coupling.state.CoupledState)",
+            "initial_positions": "grain centres at the start of the run (displacements are measured from them)"
+            }.get(name, f"state array {name!r} of the run (jwet.coupling.checkpoint.state_arrays)")
+
+
 def save_checkpoint(path: str | Path, coupled, packing, options, *, run_id: str = "") -> Path:
     """Write a restartable checkpoint of a coupled run (:mod:`jwet.coupling.checkpoint`)."""
     from jwet.coupling.checkpoint import state_arrays
@@ -429,7 +469,11 @@ def save_checkpoint(path: str | Path, coupled, packing, options, *, run_id: str 
         s = f.create_group("state")
         s.attrs["description"] = "the run's state, by name (jwet.coupling.checkpoint.state_arrays)"
         for name, arr in state_arrays(coupled).items():
-            s.create_dataset(name, data=arr)
+            ds = s.create_dataset(name, data=arr)
+            units = _state_units(name, arr)
+            if units is not None:
+                ds.attrs["units"] = units
+            ds.attrs["description"] = _state_description(name)
     return path
 
 

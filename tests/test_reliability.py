@@ -95,8 +95,10 @@ def files(tmp_path_factory):
     variant("badscene", lambda f: f.attrs.__setitem__("scene", json.dumps({"base": "tiny", "gap": "wide"})))
     variant("notjson", lambda f: f.attrs.__setitem__("scene", "{oops"))
 
-    def checkpoint(name, fluid=None, material=None, state_n=30):
+    def checkpoint(name, fluid=None, material=None, state_n=30, schema=None, state=True):
         def edit(f):
+            if schema is not None:
+                f.attrs["schema_version"] = schema
             f.attrs["kind"] = "checkpoint"
             f.attrs["fluid"] = json.dumps({"contact_angle": 120.0, "surface_tension": 0.013,
                                            "viscosity_invading": 8.9e-4, "viscosity_defending": 0.34,
@@ -105,7 +107,8 @@ def files(tmp_path_factory):
                                               "density": 1040.0, "local_damping": 0.7, **(material or {})})
             f.attrs["options"] = "{}"
             f.attrs["step"] = 3
-            f.create_dataset("state/grain/position", data=np.zeros((state_n, 2)))
+            if state:
+                f.create_dataset("state/grain/position", data=np.zeros((state_n, 2)))
         variant(name, edit)
 
     checkpoint("ck_theta400", fluid={"contact_angle": 400.0})
@@ -113,6 +116,8 @@ def files(tmp_path_factory):
     checkpoint("ck_friction", material={"friction": -1.0})
     checkpoint("ck_otherscene", state_n=31)
     checkpoint("ck_ok")
+    checkpoint("ck_oldschema", schema=1)
+    checkpoint("ck_nostate", state=False)
     toml = {"type": '[scene]\nbase = "tiny"\nouter_radius = "big"\n', "syntax": "[scene\nouter_radius = 1\n",
             "trunc": '[scene]\nbase = "tiny"\ndiameter_truncation = 20.0\n', "nan": '[scene]\nbase = "tiny"\ngap = nan\n',
             "unknown": "[scene]\nouter_radus = 6e-3\n", "base": "[scene]\nbase = 3\n"}
@@ -169,6 +174,13 @@ CLI_CASES = {
     "packing scene not JSON": (["run", "--packing", F("notjson")], "not valid JSON"),
     "packing is a folder": (["run", "--packing", F("dir")], "is a folder"),
     "packing missing": (["run", "--packing", "/nonexistent/p.h5"], "does not exist"),
+    "restart empty": (["run", "--restart", F("empty")], "is empty"),
+    "restart not hdf5": (["run", "--restart", F("text")], "not an HDF5 file"),
+    "restart truncated (half-written)": (["run", "--restart", F("trunc")], "damaged"),
+    "restart is a folder": (["run", "--restart", F("dir")], "is a folder"),
+    "restart missing": (["run", "--restart", "/nonexistent/checkpoint.h5"], "does not exist"),
+    "restart of an older schema": (["run", "--restart", F("ck_oldschema")], "jwet upgrade"),
+    "restart without state": (["run", "--restart", F("ck_nostate")], "lacks the run state"),
     "restart theta 400": (["run", "--restart", F("ck_theta400")], "contact_angle = 400"),
     "restart theta nan": (["run", "--restart", F("ck_thetanan")], "contact_angle = nan"),
     "restart friction -1": (["run", "--restart", F("ck_friction")], "friction = -1"),
@@ -183,6 +195,11 @@ CLI_CASES = {
     "pack out under a file": (["pack", "--phi0", "0.77", "--out", ("@file", "good", "p.h5")], "is a file"),
     "pack out exists": (["pack", "--phi0", "0.77", "--out", F("good")], "exists"),
     "info of a text file": (["info", F("text")], "not an HDF5 file"),
+    "info of an empty file": (["info", F("empty")], "not an HDF5 file"),
+    "info of a truncated file": (["info", F("trunc")], "damaged"),
+    "info of a folder": (["info", F("dir")], "is a folder"),
+    "info missing": (["info", "/nonexistent/run.h5"], "does not exist"),
+    "vtk of a packing": (["vtk", F("good")], "is a jwet 'packing' file, not a simulation file"),
 }
 
 
@@ -284,6 +301,24 @@ def test_scene_refuses_bad_geometry(kwargs, needle):
         Scene(**kwargs)
 
 
+@pytest.mark.parametrize("build, needle", [
+    (lambda fi: fi.paper_fluids(200.0), "contact_angle = 200 deg (from paper_fluids)"),
+    (lambda fi: fi.paper_fluids(float("nan")), "contact_angle = nan (from paper_fluids)"),
+    (lambda fi: fi.paper_fluids("wet"), "contact_angle = 'wet' (from paper_fluids)"),
+    (lambda fi: fi.paper_fluids(120.0, 0.0), "injection_rate = 0 m^3/s"),
+    (lambda fi: fi.paper_fluids(120.0, -1e-10), "injection_rate = -1e-10 m^3/s"),
+    (lambda fi: fi.FluidProperties(120.0, 0.013, 8.9e-4, float("nan"), 1e-10), "viscosity_defending = nan"),
+    (lambda fi: fi.FluidProperties(120.0, -0.013, 8.9e-4, 0.34, 1e-10), "surface_tension = -0.013"),
+], ids=["theta 200", "theta nan", "theta string", "Q zero", "Q negative", "viscosity nan", "gamma negative"])
+def test_fluids_refuse_bad_values(build, needle):
+    """θ = 200° or NaN in paper_fluids ran to breakthrough with status ok before (issue 21)."""
+    from jwet.flow import interface as fi
+
+    with pytest.raises(InputError) as info:
+        build(fi)
+    assert needle in str(info.value) and "\n" not in str(info.value)
+
+
 def test_coupling_options_refuse_no_steps():
     from jwet.coupling.simulate import CouplingOptions
 
@@ -376,6 +411,31 @@ def test_run_file_is_self_describing(reference):
         steps = np.array(f["measures/step"])
         assert np.all(np.diff(steps) > 0), steps           # no duplicated measure row
         assert steps[-1] == STEPS
+
+
+def test_checkpoint_is_self_describing(reference):
+    """The checkpoint carries the stamp and the run's inputs, and every dataset (the state's
+    ~80 arrays by pytree path included) has units and a one-line description."""
+    with h5py.File(reference / "checkpoint.h5") as f:
+        for k in ("schema_version", "versions", "command", "created", "fluid", "material", "options", "scene",
+                  "step", "run_id"):
+            assert k in f.attrs, k
+        bad = []
+        f.visititems(lambda n, o: bad.append(n) if isinstance(o, h5py.Dataset) and not (
+            "units" in o.attrs and o.attrs.get("description")) else None)
+        assert bad == [], f"datasets without units or description (add them to io.STATE_UNITS): {bad}"
+        assert f["state/grain/position"].attrs["units"] == "m" and f["state/flow/time"].attrs["units"] == "s"
+
+
+@pytest.mark.parametrize("name, kind", [("packing.h5", "packing"), ("run.h5", "simulation"),
+                                        ("checkpoint.h5", "checkpoint")])
+def test_info_of_each_file_kind(name, kind, reference, packing_file, capsys):
+    """`jwet info` on every kind a run writes: the stamp line, then the datasets with units."""
+    path = packing_file if kind == "packing" else reference / name
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith(f"{path}: jwet {kind} file, schema {io.SCHEMA_VERSION} (")
+    assert any(line.startswith("  /grains/position  ") and "[m]" in line for line in out)
 
 
 @pytest.mark.slow
@@ -588,3 +648,70 @@ def test_sigint_to_a_real_run_process(packing_file, tmp_path):
     with h5py.File(out / "run.h5") as f:
         assert f.attrs["status"] == RunStatus.STOPPED and 0 <= f["steps/time"].shape[0] < 50
     assert not list(out.glob(".*.tmp-*"))
+
+
+# --------------------------------------------------------------------------------------
+# throw= on the drivers (item 5): the flow drivers here, the grain drivers in
+# tests/grains/test_failures.py, the coupled ones in tests/coupling/.
+
+
+FLOW_STEPS, FLOW_CHUNK = 24, 16          # two chunks: the failure is read between chunks
+
+
+@pytest.fixture(scope="module")
+def flow_case(tiny_packings):
+    """The rigid network of the tiny 0.84 pack, a good fluid (θ = 140°, Ca* = 0.5) and a bad
+    one: Q = 1e300 m³/s, which every check accepts (Q > 0, finite) but whose pressures
+    overflow, so the first pressure solve fails (SOLVE bit, measured) — a failure of the
+    dynamics, not of the input checks."""
+    from jwet.coupling.rigid_network import rigid_flow_network
+    from jwet.flow import interface as fi
+
+    pk = tiny_packings[0.84]
+    net, _ = rigid_flow_network(pk.positions, pk.radii, pk.scene)
+    good = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    bad = fi.paper_fluids(140.0, 1e300)
+    return net, good, bad
+
+
+def test_flow_driver_throw(flow_case):
+    """run_interface: throw=True (default) raises FlowError with one line naming the layer
+    and the error bits; throw=False returns the result, status FAILED, the bits in error."""
+    from jwet.flow import driver
+    from jwet.flow import interface as fi
+    from jwet.flow.status import FlowError as Bits
+
+    net, _, bad = flow_case
+    with pytest.raises(driver.FlowError) as info:
+        driver.run_interface(net, bad, max_steps=FLOW_STEPS, chunk_steps=FLOW_CHUNK)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("two-phase flow failed at t = ")
+    assert "error bits 4 (SOLVE): a pressure solve failed" in msg, msg
+    res = driver.run_interface(net, bad, max_steps=FLOW_STEPS, chunk_steps=FLOW_CHUNK, throw=False)
+    assert res.status == fi.FAILED and res.error == Bits.SOLVE and int(res.final.n_steps) == 1
+    assert res.status == driver.run_interface(net, bad, max_steps=FLOW_STEPS, chunk_steps=FLOW_CHUNK,
+                                              raise_on_error=False).status      # the former name
+
+
+def test_flow_batch_reports_a_failing_member_and_the_others_finish(flow_case):
+    """run_interface_batch((good, bad)): throw=False (default) reports member 1 FAILED with
+    its bit while member 0 runs on to the step cap, equal to its run alone (same events and
+    step count; P_inj and times to 1e-6 relative: the batched solve sums in another order,
+    3.9e-9 measured in tests/flow/test_interface.py); throw=True raises naming member 1."""
+    from jwet.flow import driver
+    from jwet.flow import interface as fi
+    from jwet.flow.status import FlowError as Bits
+
+    net, good, bad = flow_case
+    fluids = driver.stack_fluids([good, bad])
+    ok, failed = driver.run_interface_batch(net, fluids, max_steps=FLOW_STEPS, chunk_steps=FLOW_CHUNK)
+    assert failed.status == fi.FAILED and failed.error == Bits.SOLVE and int(failed.final.n_steps) == 1
+    assert ok.status == fi.MAX_STEPS and ok.error == 0
+    alone = driver.run_interface(net, good, max_steps=FLOW_STEPS, chunk_steps=FLOW_CHUNK)
+    assert int(ok.final.n_steps) == int(alone.final.n_steps) >= FLOW_STEPS
+    np.testing.assert_array_equal(ok.event_pore, alone.event_pore)
+    np.testing.assert_array_equal(ok.event_kind, alone.event_kind)
+    np.testing.assert_allclose(ok.inlet_pressure, alone.inlet_pressure, rtol=1e-6)
+    np.testing.assert_allclose(ok.time, alone.time, rtol=1e-6)
+    with pytest.raises(driver.FlowError, match=r"^batch member 1: two-phase flow failed .*\(SOLVE\)"):
+        driver.run_interface_batch(net, fluids, max_steps=FLOW_STEPS, chunk_steps=FLOW_CHUNK, throw=True)
