@@ -217,7 +217,11 @@ def _check_new_file(path: Path, flag: str, overwrite: bool) -> None:
         raise InputError(f"{flag} {str(path)!r} is a folder, not a file name")
     if path.exists() and not overwrite:
         raise InputError(f"{flag} {str(path)!r} exists; choose another name or add --overwrite")
-    _check_writable_dir(path.parent if str(path.parent) else Path("."), flag)
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        _check_writable_dir(parent, flag)
+    except InputError as err:            # name the path given, not only its folder
+        raise InputError(f"{flag} {str(path)!r}: {str(err).removeprefix(f'{flag} ')}") from None
 
 
 _RUN_FILES = ("run.h5", "checkpoint.h5")

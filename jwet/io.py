@@ -648,6 +648,8 @@ def describe(path: str | Path) -> list[str]:
         raise InputError(f"{str(p)!r} does not exist")
     if p.is_dir():
         raise InputError(f"{str(p)!r} is a folder, not a file")
+    if p.stat().st_size == 0:
+        raise InputError(f"{str(p)!r} is empty (0 bytes), not a jwet file")
     try:
         if not h5py.is_hdf5(p):
             raise InputError(f"{str(p)!r} is not an HDF5 file")

@@ -113,8 +113,8 @@ def check_range(
         bad |= (arr >= hi) if hi_open else (arr > hi)
     if np.any(bad):
         u = f" {unit}" if unit else ""
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
+        left = "(" if lo_open or lo is None else "["      # an unbounded side: inf is refused too
+        right = ")" if hi_open or hi is None else "]"
         lo_s = "-inf" if lo is None else f"{lo:g}"
         hi_s = "inf" if hi is None else f"{hi:g}"
         shown = value if arr.ndim == 0 else arr[bad].ravel()[0]
