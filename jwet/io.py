@@ -397,6 +397,12 @@ def check_checkpoint_file(path: str | Path, source: str = "--restart") -> dict:
         _json_attr(f, "options", what)
         if "state" not in f or "grain" not in f["state"]:
             raise InputError(f"{what} lacks the run state (/state/grain)")
+        listed = _json_attr(f["state"], "names", what) if "names" in f["state"].attrs else []
+        missing = [n for n in listed if n not in f["state"]]
+        if missing:
+            more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
+            raise InputError(f"{what} lacks the state dataset /state/{missing[0]}{more} that it lists "
+                             "(a damaged or edited checkpoint)")
         gp = f["state/grain"].get("position")
         if gp is None:
             raise InputError(f"{what} lacks the dataset /state/grain/position")
@@ -468,7 +474,9 @@ def save_checkpoint(path: str | Path, coupled, packing, options, *, run_id: str 
         _write_grains(f, packing)
         s = f.create_group("state")
         s.attrs["description"] = "the run's state, by name (jwet.coupling.checkpoint.state_arrays)"
-        for name, arr in state_arrays(coupled).items():
+        arrays = state_arrays(coupled)
+        s.attrs["names"] = to_json(sorted(arrays))       # checked before a restart: a missing array is refused
+        for name, arr in arrays.items():
             ds = s.create_dataset(name, data=arr)
             units = _state_units(name, arr)
             if units is not None:

@@ -95,7 +95,7 @@ def files(tmp_path_factory):
     variant("badscene", lambda f: f.attrs.__setitem__("scene", json.dumps({"base": "tiny", "gap": "wide"})))
     variant("notjson", lambda f: f.attrs.__setitem__("scene", "{oops"))
 
-    def checkpoint(name, fluid=None, material=None, state_n=30, schema=None, state=True):
+    def checkpoint(name, fluid=None, material=None, state_n=30, schema=None, state=True, listed=None):
         def edit(f):
             if schema is not None:
                 f.attrs["schema_version"] = schema
@@ -109,6 +109,8 @@ def files(tmp_path_factory):
             f.attrs["step"] = 3
             if state:
                 f.create_dataset("state/grain/position", data=np.zeros((state_n, 2)))
+            if listed is not None:
+                f["state"].attrs["names"] = json.dumps(listed)
         variant(name, edit)
 
     checkpoint("ck_theta400", fluid={"contact_angle": 400.0})
@@ -118,6 +120,7 @@ def files(tmp_path_factory):
     checkpoint("ck_ok")
     checkpoint("ck_oldschema", schema=1)
     checkpoint("ck_nostate", state=False)
+    checkpoint("ck_missing", listed=["flow/pressure", "grain/position"])
     toml = {"type": '[scene]\nbase = "tiny"\nouter_radius = "big"\n', "syntax": "[scene\nouter_radius = 1\n",
             "trunc": '[scene]\nbase = "tiny"\ndiameter_truncation = 20.0\n', "nan": '[scene]\nbase = "tiny"\ngap = nan\n',
             "unknown": "[scene]\nouter_radus = 6e-3\n", "base": "[scene]\nbase = 3\n"}
@@ -182,6 +185,8 @@ CLI_CASES = {
     "restart missing": (["run", "--restart", "/nonexistent/checkpoint.h5"], "does not exist"),
     "restart of an older schema": (["run", "--restart", F("ck_oldschema")], "jwet upgrade"),
     "restart without state": (["run", "--restart", F("ck_nostate")], "lacks the run state"),
+    "restart lacking a state array": (["run", "--restart", F("ck_missing")],
+                                      "lacks the state dataset /state/flow/pressure that it lists"),
     "restart theta 400": (["run", "--restart", F("ck_theta400")], "contact_angle = 400"),
     "restart theta nan": (["run", "--restart", F("ck_thetanan")], "contact_angle = nan"),
     "restart friction -1": (["run", "--restart", F("ck_friction")], "friction = -1"),
@@ -427,6 +432,9 @@ def test_checkpoint_is_self_describing(reference):
             "units" in o.attrs and o.attrs.get("description")) else None)
         assert bad == [], f"datasets without units or description (add them to io.STATE_UNITS): {bad}"
         assert f["state/grain/position"].attrs["units"] == "m" and f["state/flow/time"].attrs["units"] == "s"
+        held = []
+        f["state"].visititems(lambda n, o: held.append(n) if isinstance(o, h5py.Dataset) else None)
+        assert json.loads(f["state"].attrs["names"]) == sorted(held)     # the list a restart checks against
 
 
 @pytest.mark.parametrize("name, kind", [("packing.h5", "packing"), ("run.h5", "simulation"),
