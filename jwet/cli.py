@@ -96,8 +96,9 @@ class SignalGuard:
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self, out_dir: Path | None = None):
+    def __init__(self, out_dir: Path | None = None, on_abort=None):
         self.out_dir = out_dir
+        self.on_abort = on_abort      # called on abort, after the partial files are removed (e.g. an empty folder)
         self._mask = None
         self.phase = "setup"
         self.count = 0
@@ -143,9 +144,16 @@ class SignalGuard:
                 with contextlib.suppress(OSError):
                     tmp.unlink()
                     removed += 1
+        gone = False
+        if self.on_abort is not None:
+            with contextlib.suppress(Exception):
+                gone = bool(self.on_abort())
+        where = ""
+        if self.out_dir is not None:
+            where = (f"; the empty folder {self.out_dir} was removed" if gone
+                     else f"; complete files in {self.out_dir} are kept")
         self._say(f"{name} again: aborted; nothing more written"
-                  + (f" ({removed} partial file(s) removed)" if removed else "")
-                  + (f"; complete files in {self.out_dir} are kept" if self.out_dir else ""))
+                  + (f" ({removed} partial file(s) removed)" if removed else "") + where)
         os._exit(int(ExitCode.ABORTED))
 
     def __enter__(self):
@@ -429,7 +437,7 @@ FEW_STEPS = 10
 def cmd_run(args) -> int:
     plan = _check_run_args(args)
     out = _OutDir(plan["out"])
-    guard = SignalGuard(out.path)
+    guard = SignalGuard(out.path, on_abort=out.cleanup_if_empty)
     try:
         with guard:
             return _run(args, plan, out, guard)

@@ -619,6 +619,33 @@ def test_second_signal_ends_a_stuck_call(tmp_path):
     assert time.perf_counter() - t < 10 and not list(tmp_path.iterdir())
 
 
+def test_second_signal_removes_the_empty_folder_it_made(tmp_path):
+    """An abort before anything was written (seen by hand: two SIGINTs to a run stuck in its
+    first coupling step left an empty output folder) removes the folder the run made, and
+    says so; a folder that held files before is kept (previous test)."""
+    code = textwrap.dedent(f"""
+        import ctypes
+        from pathlib import Path
+        from jwet.cli import SignalGuard, _OutDir
+        out = _OutDir(Path({str(tmp_path)!r}) / "run")
+        out.make()
+        with SignalGuard(out.path, on_abort=out.cleanup_if_empty) as g:
+            g.phase = "run"
+            print("ready", flush=True)
+            ctypes.CDLL(None).sleep(60)
+    """)
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.stdout.readline().strip() == "ready"
+    p.send_signal(signal.SIGINT)
+    time.sleep(0.5)
+    p.send_signal(signal.SIGINT)
+    rc = p.wait(timeout=20)
+    err = p.stderr.read()
+    assert rc == ExitCode.ABORTED, err
+    assert "was removed" in err and not (tmp_path / "run").exists(), err
+
+
 def test_vtk_export_of_a_run(reference, capsys):
     """`jwet vtk run.h5`: a .pvd collection with one grains file and one pores file per
     measure, each a well-formed VTK PolyData whose point count is the grain count (and three
