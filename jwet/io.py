@@ -397,6 +397,12 @@ def check_checkpoint_file(path: str | Path, source: str = "--restart") -> dict:
         _json_attr(f, "options", what)
         if "state" not in f or "grain" not in f["state"]:
             raise InputError(f"{what} lacks the run state (/state/grain)")
+        listed = _json_attr(f["state"], "names", what) if "names" in f["state"].attrs else []
+        missing = [n for n in listed if n not in f["state"]]
+        if missing:
+            more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
+            raise InputError(f"{what} lacks the state dataset /state/{missing[0]}{more} that it lists "
+                             "(a damaged or edited checkpoint)")
         gp = f["state/grain"].get("position")
         if gp is None:
             raise InputError(f"{what} lacks the dataset /state/grain/position")
@@ -407,6 +413,46 @@ def check_checkpoint_file(path: str | Path, source: str = "--restart") -> dict:
         run_id = _attr(f, "run_id", "")
     return dict(scene=scene, phi0=phi0, seed=seed, n_grains=int(rad.shape[0]), fluid=fluid, step=step,
                 run_id=run_id)
+
+
+#: Units of the checkpoint's state arrays, by the last part of their name (``grain/position``
+#: → ``position``); integers, booleans, codes and ratios are "1". A name not here is written
+#: without units, which tests/test_reliability.py catches: add it when a state gains a field.
+STATE_UNITS = {
+    "m": ("position", "reference_position", "initial_positions", "pore_coords", "centres", "radii",
+          "floor_width", "gap", "inner_radius", "inscribed_radius", "reference_open_width", "reference_positions"),
+    "m^3": ("front_volume", "injected_volume", "invaded_volume", "pore_volume", "cavity_fill_volume",
+            "excess_volume", "capacitor_volume", "transmissivity"),
+    "m^3/s": ("front_flux", "pore_volume_rate"),
+    "Pa": ("inlet_pressure", "pressure", "pore_pressure", "entry_pressure", "fill_pressure", "battery"),
+    "s": ("time", "invasion_time"),
+    "m/s": ("velocity",), "rad/s": ("spin",), "rad": ("angle",), "N": ("force", "pair_history", "wall_history"),
+    "N m": ("torque",), "1/m": ("kappa",), "1": ("unbalanced_ratio",),
+}
+_STATE_UNIT_OF = {name: unit for unit, names in STATE_UNITS.items() for name in names}
+
+#: Where each group of the checkpoint's state comes from (the class documents every field).
+_STATE_SOURCES = {"grain": "jwet.grains.state.GrainState", "flow": "jwet.flow.state.FlowState",
+                  "topology": "jwet.network.triangulate.Topology", "tables": "jwet.flow.tables.PoreTables",
+                  "net": "jwet.flow.network.FlowNetwork", "scalar": "jwet.coupling.state.CoupledState"}
+
+
+def _state_units(name: str, arr) -> str | None:
+    leaf = name.rsplit("/", 1)[-1].rsplit(".", 1)[-1]
+    if leaf in _STATE_UNIT_OF:
+        return _STATE_UNIT_OF[leaf]
+    if np.asarray(arr).dtype.kind in "biu":
+        return "1"                        # counts, flags, codes, indices
+    return None
+
+
+def _state_description(name: str) -> str:
+    group, _, leaf = name.partition("/")
+    if group in _STATE_SOURCES and leaf:
+        return f"field {leaf!r} of the run's {_STATE_SOURCES[group]} (see its docstring), by pytree path"
+    return {"pore_pressure": "pressure of each pore as the grains see it (jwet.coupling.state.CoupledState)",
+            "initial_positions": "grain centres at the start of the run (displacements are measured from them)"
+            }.get(name, f"state array {name!r} of the run (jwet.coupling.checkpoint.state_arrays)")
 
 
 def save_checkpoint(path: str | Path, coupled, packing, options, *, run_id: str = "") -> Path:
@@ -428,8 +474,14 @@ def save_checkpoint(path: str | Path, coupled, packing, options, *, run_id: str 
         _write_grains(f, packing)
         s = f.create_group("state")
         s.attrs["description"] = "the run's state, by name (jwet.coupling.checkpoint.state_arrays)"
-        for name, arr in state_arrays(coupled).items():
-            s.create_dataset(name, data=arr)
+        arrays = state_arrays(coupled)
+        s.attrs["names"] = to_json(sorted(arrays))       # checked before a restart: a missing array is refused
+        for name, arr in arrays.items():
+            ds = s.create_dataset(name, data=arr)
+            units = _state_units(name, arr)
+            if units is not None:
+                ds.attrs["units"] = units
+            ds.attrs["description"] = _state_description(name)
     return path
 
 
@@ -604,6 +656,8 @@ def describe(path: str | Path) -> list[str]:
         raise InputError(f"{str(p)!r} does not exist")
     if p.is_dir():
         raise InputError(f"{str(p)!r} is a folder, not a file")
+    if p.stat().st_size == 0:
+        raise InputError(f"{str(p)!r} is empty (0 bytes), not a jwet file")
     try:
         if not h5py.is_hdf5(p):
             raise InputError(f"{str(p)!r} is not an HDF5 file")
