@@ -31,6 +31,7 @@ import threading
 import time
 from pathlib import Path
 
+from jwet import compile_cache
 from jwet.status import ExitCode
 
 # jwet.validate imports numpy (whose BLAS starts threads): imported inside the functions, so
@@ -693,6 +694,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    # Before JAX is imported: compiled executables kept on disk for the next run
+    # (jwet.compile_cache; JWET_COMPILATION_CACHE=off turns it off).
+    compile_cache.configure()
     mask = _block_signals_if_alone() if args.func is cmd_run else None
     try:
         return args.func(args)
