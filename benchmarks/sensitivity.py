@@ -109,6 +109,188 @@ def equilibrium_part(pos, rad):
     )
 
 
+SMALL_PACK = ROOT / "benchmarks" / ".cache" / "packing_small_0.84_seed7.h5"
+
+
+def small_packing():
+    """The ``small`` scene at φ0 = 0.84, seed 7 (cached in benchmarks/.cache, as regime_runs.py)."""
+    from jwet.grains.packing import pack
+    from jwet.io import load_packing, save_packing
+    from jwet.scene import scene_by_name
+
+    if SMALL_PACK.exists():
+        return load_packing(SMALL_PACK)
+    pk = pack(scene_by_name("small"), 0.84, seed=7)
+    SMALL_PACK.parent.mkdir(parents=True, exist_ok=True)
+    save_packing(SMALL_PACK, pk)
+    return pk
+
+
+def memory_parts(compiled):
+    """Bytes of a compiled program: arguments, outputs, temporaries (None where not reported)."""
+    try:
+        m = compiled.memory_analysis()
+        return dict(argument_bytes=int(m.argument_size_in_bytes), output_bytes=int(m.output_size_in_bytes),
+                    temp_bytes=int(m.temp_size_in_bytes))
+    except Exception:  # noqa: BLE001 - not every backend reports it
+        return None
+
+
+def timed_parts(fn, *args, repeats=2):
+    """dict(compile_s, first_run_s, run_s (median of ``repeats``), memory), output."""
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    comp = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - t0)
+    mem = memory_parts(compiled)
+    if mem is not None:
+        mem["temp_plus_output_mib"] = (mem["temp_bytes"] + mem["output_bytes"]) / 2**20
+    return dict(compile_s=comp, first_run_s=first, run_s=float(np.median(runs)), memory=mem), out
+
+
+def small_cost_part(newton_steps=4, k=6, parts=("equilibrium", "flow_window")):
+    """Cost of a gradient against its forward run on the ``small`` scene (~580 grains).
+
+    (a) the loaded pack's equilibrium: forward root + measures, jacfwd with the dense and
+    the GMRES tangent solve, jacrev (dense); (b) the injection window (k steps): forward
+    replay against its forward-mode Jacobian in the 5 fluid parameters."""
+    from jwet.scene import scene_by_name
+
+    pk = small_packing()
+    scene = scene_by_name("small")
+    pos, rad = np.asarray(pk.positions), np.asarray(pk.radii)
+    out = dict(scene="small (R_out 4.0 mm), phi0 0.84, seed 7", n_grains=int(len(rad)), newton_steps=newton_steps)
+
+    if "flow_window" in parts:
+        out["flow_window"] = _small_window(pos, rad, scene, k)
+    if "equilibrium" not in parts:
+        return out
+
+    # (a) equilibrium
+    t0 = time.perf_counter()
+    load = ex.shear_load(pos, radial=2e-4, azimuthal=1e-3, r_shear=2.5e-3)
+    lp = ex.loaded_pack(pos, rad, scene=scene, material=GrainMaterial(friction=0.1), load=load, max_steps=200_000)
+    out["dem_relax_s"] = time.perf_counter() - t0
+    out["dem_relax_steps"] = int(np.asarray(lp.result.steps)) if hasattr(lp.result, "steps") else None
+    mat = lp.material.replace(friction=jnp.asarray(0.099))
+    ref = eq.reference_from_state(lp.dem, lp.state, lp.grains, mat, lp.load)
+    prm = eq.params_from(mat, lp.grains, lp.load)
+    window = (scene.inner_radius + 0.5 * scene.mean_diameter, scene.outer_radius - 0.5 * scene.mean_diameter)
+    out.update(n_unknowns=3 * int(len(rad)),
+               n_contacts=int(ref.pair_contact.sum()) // 2 + int(ref.wall_contact.sum()),
+               n_sliding=int(ref.pair_sliding.sum()) // 2 + int(ref.wall_sliding.sum()),
+               load="2e-4 N radial on every grain + 1e-3 N azimuthal beyond r = 2.5 mm")
+
+    def outcome(gm, solver="dense"):
+        p = eq.EquilibriumParams(prm.material.replace(shear_modulus=gm[0], friction=gm[1]), prm.external_force,
+                                 prm.radius)
+        q = eq.equilibrium(ref, p, newton_steps=newton_steps, solver=solver, newton_solver=solver)
+        m = eq.pack_measures(q, ref, p, window)
+        cavity = jnp.min(jnp.linalg.norm(q[0], axis=1) - p.radius)
+        return jnp.stack([m.phi, m.pressure, m.tau_max, cavity, eq.residual_ratio(q, ref, p)])
+
+    gm0 = jnp.array([float(mat.shear_modulus), float(mat.friction)])
+    # the dense programs take minutes per run here (one SVD of n x n per Newton step): one
+    # timed run after the compiled first run; the GMRES ones the median of 3
+    eqm = {}
+    eqm["forward_gmres"], yg = timed_parts(lambda g: outcome(g, "gmres"), gm0, repeats=3)
+    print("  eq forward gmres", eqm["forward_gmres"], yg, flush=True)
+    eqm["jacfwd_gmres"], jg = timed_parts(jax.jacfwd(lambda g: outcome(g, "gmres")), gm0, repeats=3)
+    print("  eq jacfwd gmres", eqm["jacfwd_gmres"], flush=True)
+    eqm["forward_dense"], y = timed_parts(outcome, gm0, repeats=1)
+    print("  eq forward dense", eqm["forward_dense"], y, flush=True)
+    eqm["jacfwd_dense"], jd = timed_parts(jax.jacfwd(outcome), gm0, repeats=1)
+    print("  eq jacfwd dense", eqm["jacfwd_dense"], flush=True)
+    eqm["jacrev_dense"], jr = timed_parts(jax.jacrev(outcome), gm0, repeats=1)
+    print("  eq jacrev dense", eqm["jacrev_dense"], flush=True)
+    names = ("phi", "pressure", "tau_max", "cavity_radius")
+    jd, jg, jr, y, yg = map(np.asarray, (jd, jg, jr, y, yg))
+    scale = np.abs(jd[:4]).max(axis=1, keepdims=True)
+    out["equilibrium"] = dict(
+        residual_ratio_dense=float(y[4]), residual_ratio_gmres=float(yg[4]),
+        values=dict(zip(names, map(float, y[:4]))),
+        gmres_vs_dense_values_max_rel=float(np.max(np.abs(yg[:4] - y[:4]) / np.abs(y[:4]))),
+        elasticities={n: {"G": float(jd[i, 0] * gm0[0] / y[i]), "mu": float(jd[i, 1] * gm0[1] / y[i])}
+                      for i, n in enumerate(names)},
+        gmres_vs_dense_max_rel=float(np.max(np.abs(jg[:4] - jd[:4]) / scale)),
+        jacrev_vs_jacfwd_max_rel=float(np.max(np.abs(jr[:4] - jd[:4]) / scale)),
+        **eqm)
+    for key, fwd in (("jacfwd_dense", "forward_dense"), ("jacrev_dense", "forward_dense"),
+                     ("jacfwd_gmres", "forward_gmres"), ("forward_gmres", "forward_dense")):
+        out["equilibrium"][key][f"run_ratio_to_{fwd}"] = eqm[key]["run_s"] / eqm[fwd]["run_s"]
+        if eqm[key]["memory"] and eqm[fwd]["memory"]:
+            out["equilibrium"][key][f"memory_ratio_to_{fwd}"] = (eqm[key]["memory"]["temp_plus_output_mib"]
+                                                                 / eqm[fwd]["memory"]["temp_plus_output_mib"])
+
+    return out
+
+
+def _small_window(pos, rad, scene, k):
+    """(b) the injection window on the rigid small pack."""
+    net, _ = rigid_flow_network(pos, rad, scene)
+    fluid = fi.paper_fluids(120.0, fi.rate_for_capillary_number(0.5, scene))
+    t0 = time.perf_counter()
+    w = evs.record_window(net, fluid, k)
+    rec_s = time.perf_counter() - t0
+    p0 = evs.fluid_vector(fluid)
+
+    def last(p):
+        t, pin = evs.window_signal(net, w, p)
+        return jnp.stack([t[-1], pin[-1]])
+
+    fw = {}
+    fw["forward"], yw = timed_parts(last, p0)
+    print("  window forward", fw["forward"], flush=True)
+    fw["jacfwd"], jw = timed_parts(evs.jacfwd(last), p0)
+    print("  window jacfwd", fw["jacfwd"], flush=True)
+    jw, yw = np.asarray(jw), np.asarray(yw)
+    fw["jacfwd"]["run_ratio_to_forward"] = fw["jacfwd"]["run_s"] / fw["forward"]["run_s"]
+    if fw["jacfwd"]["memory"] and fw["forward"]["memory"]:
+        fw["jacfwd"]["memory_ratio_to_forward"] = (fw["jacfwd"]["memory"]["temp_plus_output_mib"]
+                                                   / fw["forward"]["memory"]["temp_plus_output_mib"])
+    return dict(
+        n_pores=int(np.asarray(net.invasion.pore_mask).sum()), steps=k, record_s=rec_s, fire=w.fire.tolist(),
+        t_last_s=float(yw[0]), p_inj_last_pa=float(yw[1]),
+        elasticities={n: {"t_last": float(jw[0, i] * p0[i] / yw[0]), "p_inj_last": float(jw[1, i] * p0[i] / yw[1])}
+                      for i, n in enumerate(evs.FLUID_PARAMS)}, **fw)
+
+
+CAVITY_VOLUME = None  # set below from the base run
+TINY_PACK = ROOT / "benchmarks" / ".cache" / "packing_tiny_0.77_seed7.h5"
+
+
+def cavity_part(theta=120.0, phi0=0.77, rel=0.02, volume_pores=None, injected_volume=None):
+    """Cavity growth of a coupled run on the tiny scene (θ = 120°, φ0 = 0.77, Ca* = 0.5):
+    central-difference secants (±rel) of the cavity at a fixed injected volume."""
+    from jwet.grains.packing import pack
+    from jwet.io import load_packing, save_packing
+    from jwet.scene import scene_by_name
+
+    if TINY_PACK.exists():
+        pk = load_packing(TINY_PACK)
+    else:
+        pk = pack(scene_by_name("tiny"), phi0, seed=7)
+        TINY_PACK.parent.mkdir(parents=True, exist_ok=True)
+        save_packing(TINY_PACK, pk)
+    q = fi.rate_for_capillary_number(0.5, pk.scene)
+    fluid = fi.paper_fluids(theta, q)
+    v_star = CAVITY_VOLUME if injected_volume is None else injected_volume
+    t0 = time.perf_counter()
+    out = outc.cavity_growth_elasticities(pk, fluid, GrainMaterial(), v_star, rel=rel,
+                                          progress=lambda name, r: print(f"  {name}: {({k: r[k] for k in outc.CAVITY_OUTCOMES})} "
+                                                                         f"steps {r['coupling_steps']} {r['wall_s']:.0f} s", flush=True))
+    out.update(scene="tiny (R_out 2.5 mm), seed 7", theta_deg=theta, phi0=phi0, n_grains=int(pk.n_grains),
+               capillary_number=0.5, wall_s_all_runs=time.perf_counter() - t0)
+    return out
+
+
 def flow_window_part(net, fluid, k=6):
     w = evs.record_window(net, fluid, k)
     p0 = evs.fluid_vector(fluid)
@@ -167,18 +349,24 @@ def figure(c):
 
 
 def main():
+    import functools
+    import os
+
     pos, rad = ex.mini_packing(cache=PACK)
-    net, _ = rigid_flow_network(pos, rad, ex.MINI_SCENE)
     q = fi.rate_for_capillary_number(0.5, ex.MINI_SCENE)
     fluid = fi.paper_fluids(120.0, q)
+    net = functools.cache(lambda: rigid_flow_network(pos, rad, ex.MINI_SCENE)[0])   # built when a mini part runs
     result = dict(device=jax.devices()[0].device_kind, platform=platform.platform(), dtype="float64",
                   jax_version=jax.__version__, optax_version=optax.__version__, scene="mini (R_out 1.7 mm, phi0 0.80)",
-                  n_pores=int(np.asarray(net.invasion.pore_mask).sum()),
-                  note="other work shared the 2 CPU cores (load average ~10): timings are noisy")
-    parts = [("calibration", lambda: calibration_part(net, q)),
+                  note="other work shared the 2 CPU cores (load average per part in load_average): "
+                  "timings are noisy, compare the ratios measured in one part")
+    parts = [("calibration", lambda: calibration_part(net(), q)),
              ("equilibrium", lambda: equilibrium_part(pos, rad)),
-             ("flow_window", lambda: flow_window_part(net, fluid)),
-             ("breakthrough", lambda: breakthrough_part(net, fluid))]
+             ("flow_window", lambda: flow_window_part(net(), fluid)),
+             ("breakthrough", lambda: breakthrough_part(net(), fluid)),
+             ("small_window", lambda: small_cost_part(parts=("flow_window",))),
+             ("small_equilibrium", lambda: small_cost_part(parts=("equilibrium",))),
+             ("cavity_growth", cavity_part)]
     only = set(sys.argv[1:])
     for name, fn in parts:
         if only and name not in only:
@@ -187,6 +375,9 @@ def main():
         print(name, flush=True)
         result[name] = fn()
         result[name]["part_wall_s"] = time.perf_counter() - t0
+        result[name]["load_average_after"] = list(os.getloadavg())
+        if net.cache_info().currsize:
+            result["n_pores"] = int(np.asarray(net().invasion.pore_mask).sum())
         # read-modify-write: parts may run in separate processes (python benchmarks/sensitivity.py PART ...)
         merged = {**(json.loads(OUT.read_text()) if OUT.exists() else {}), **result}
         OUT.write_text(json.dumps(merged, indent=1))

@@ -260,15 +260,20 @@ def _tangent_solver(method: str, n: int):
     return solve
 
 
-def equilibrium(ref: Reference, params: EquilibriumParams, *, newton_steps: int = 12, solver: str = "dense"):
+def equilibrium(ref: Reference, params: EquilibriumParams, *, newton_steps: int = 12, solver: str = "dense",
+                newton_solver: str = "dense"):
     """q*(p) = (x*, φ*), the root of :func:`force_balance` nearest the reference state.
 
-    Newton's method (dense Jacobian, minimum-norm steps) from q_ref, ``newton_steps``
-    iterations (quadratic convergence: 4–6 suffice from a DEM state at ratio 1e-4); the
-    derivative through ``jax.lax.custom_root`` with ``solver`` "dense" or "gmres" for the
-    tangent solve of Eq. (1). Pure and jittable; vmap over stacked ``params``. With "gmres"
-    only forward mode works (reverse mode would transpose JAX's gmres inside custom_root,
-    not implemented in jax 0.10.1); "dense" supports both.
+    Newton's method from q_ref, ``newton_steps`` iterations (quadratic convergence: 4–6
+    suffice from a DEM state at ratio 1e-4), each step's linear solve ``newton_solver``:
+    "dense" (the Jacobian materialised, minimum-norm ``lstsq``: O(n³) time, O(n²) memory in
+    n = 3N unknowns) or "gmres" (Newton–Krylov: GMRES on jvps of r with the Tikhonov shift
+    of the tangent solve, O(n) memory per Krylov vector); the derivative through
+    ``jax.lax.custom_root`` with ``solver`` "dense" or "gmres" for the tangent solve of
+    Eq. (1). Pure and jittable; vmap over stacked ``params``. With ``solver="gmres"`` only
+    forward mode works (reverse mode would transpose JAX's gmres inside custom_root, not
+    implemented in jax 0.10.1); "dense" supports both. The Newton solver does not enter the
+    derivative (``custom_root`` differentiates the root, not the iterations).
     """
     n = ref.position.shape[0]
 
@@ -276,11 +281,21 @@ def equilibrium(ref: Reference, params: EquilibriumParams, *, newton_steps: int 
         fx, ft = force_balance(_unflat(z, n), ref, params)
         return jnp.concatenate([fx.ravel(), ft])
 
-    def newton(fun, z0):
-        def body(_, z):
-            jac = jax.jacfwd(fun)(z)
-            return z - _lstsq(jac, fun(z))
-        return jax.lax.fori_loop(0, newton_steps, body, z0)
+    if newton_solver == "dense":
+        def newton(fun, z0):
+            def body(_, z):
+                jac = jax.jacfwd(fun)(z)
+                return z - _lstsq(jac, fun(z))
+            return jax.lax.fori_loop(0, newton_steps, body, z0)
+    elif newton_solver == "gmres":
+        krylov = _tangent_solver("gmres", n)
+
+        def newton(fun, z0):
+            def body(_, z):
+                return z - krylov(lambda v: jax.jvp(fun, (z,), (v,))[1], fun(z))
+            return jax.lax.fori_loop(0, newton_steps, body, z0)
+    else:
+        raise ValueError(f"newton_solver must be 'dense' or 'gmres', got {newton_solver!r}")
 
     z0 = _flat((ref.position, jnp.zeros(n, ref.position.dtype)))
     z = jax.lax.custom_root(f, z0, newton, _tangent_solver(solver, n))

@@ -44,3 +44,93 @@ def breakthrough_elasticities(net: fi.FlowNetwork, fluid: fi.FluidProperties, re
         table[name] = {k: (hi[k] - lo[k]) / (2 * rel * base[k]) for k in OUTCOMES[:3]}
         table[name]["n_invaded_plus_minus"] = [hi["n_invaded"], lo["n_invaded"]]
     return dict(base=base, relative_step=rel, elasticities=table)
+
+
+# ------------------------------------------------------------------- coupled runs: cavity growth
+#: The outcomes of a coupled run at a fixed injected volume (:func:`cavity_growth`).
+CAVITY_OUTCOMES = ("cavity_area_ratio", "cavity_radius", "p_inj", "n_invaded", "phi_outside")
+
+
+def _at_volume(v, y, v_star):
+    """y at injected volume v_star, linear between the two measures that bracket it."""
+    v, y = np.asarray(v, float), np.asarray(y, float)
+    return float(np.interp(v_star, v, y))
+
+
+def cavity_growth(packing, fluid: fi.FluidProperties, material, injected_volume: float, *, options=None,
+                  max_coupling_steps: int = 400) -> dict:
+    """The cavity of a coupled run (grains moving) after the injected volume V* = Q t.
+
+    Runs :func:`jwet.coupling.simulate.simulate` with a measure after every coupling step
+    until Q t ≥ V* (``stop``), then reads at V* (linear between the two coupling steps that
+    bracket it): the cavity area ratio A_cav / (π r_in²) and the inscribed cavity radius
+    (:func:`jwet.coupling.measures.measures`), P_inj, the pores invaded and φ outside the
+    cavity. Raises ``ValueError`` if the run ends (breakthrough, failure, cap) before V*.
+    """
+    from jwet.coupling import simulate as sim
+    from jwet.coupling.record import SaveAt
+
+    options = sim.CouplingOptions(max_coupling_steps=max_coupling_steps) if options is None else options
+    q = float(fluid.injection_rate)
+    reached = [False]
+
+    def progress(c):
+        reached[0] = float(c.flow.time) * q >= injected_volume
+
+    res = sim.simulate(packing, fluid, material, options, progress=progress, stop=lambda: reached[0],
+                       save=SaveAt(every=1, fn=sim.measures, snapshots=False))
+    if not reached[0]:
+        raise ValueError(f"the coupled run ended ({res.status.name}: {res.reason}) before the injected "
+                         f"volume {injected_volume:.3e} m^3")
+    area_port = np.pi * packing.scene.inner_radius ** 2
+    v_meas = np.asarray(res.measure_time) * q
+    v_step = np.asarray(res.time) * q
+    return dict(
+        cavity_area_ratio=_at_volume(v_meas, np.asarray(res.cavity_area) / area_port, injected_volume),
+        cavity_radius=_at_volume(v_meas, res.cavity_radius, injected_volume),
+        phi_outside=_at_volume(v_meas, res.phi_outside, injected_volume),
+        p_inj=_at_volume(v_step, res.inlet_pressure, injected_volume),
+        n_invaded=_at_volume(v_step, res.n_invaded, injected_volume),
+        coupling_steps=int(len(res.time)), wall_s=float(res.wall_time),
+        series=dict(injected_volume=v_meas.tolist(), cavity_area_ratio=(np.asarray(res.cavity_area)
+                                                                         / area_port).tolist()))
+
+
+def cavity_growth_elasticities(packing, fluid: fi.FluidProperties, material, injected_volume: float,
+                               rel: float = 0.02, params=("contact_angle", "surface_tension", "injection_rate",
+                                                          "shear_modulus", "friction"),
+                               options=None, progress=None) -> dict:
+    """{param: {outcome: (y(p(1+rel)) − y(p(1−rel))) / (2 rel y(p))}} of :func:`cavity_growth`
+    at V* and the base outcomes: central-difference secants (every coupling step is a
+    flow advance to the next invasion, an event, and a relaxation with its own stopping
+    rule: the outcome jumps with the event sequence, so no derivative exists over the run).
+    Fluid parameters (:data:`jwet.sensitivity.events.FLUID_PARAMS`) vary the fluid, the
+    others (``shear_modulus``, ``friction``, ``poisson_ratio``) the material."""
+    from jwet.params import GrainMaterial
+
+    material = GrainMaterial() if material is None else material
+    base = cavity_growth(packing, fluid, material, injected_volume, options=options)
+    if progress is not None:
+        progress("base", base)
+    p0 = np.asarray(evs.fluid_vector(fluid))
+    table = {}
+    for name in params:
+        runs = []
+        for sgn in (1.0, -1.0):
+            if name in evs.FLUID_PARAMS:
+                i = evs.FLUID_PARAMS.index(name)
+                p = p0.copy()
+                p[i] *= 1.0 + sgn * rel
+                f, m = evs.fluid_from_vector(p), material
+            else:
+                f = fluid
+                m = material.replace(**{name: float(getattr(material, name)) * (1.0 + sgn * rel)})
+            runs.append(cavity_growth(packing, f, m, injected_volume, options=options))
+            if progress is not None:
+                progress(f"{name} {'+' if sgn > 0 else '-'}", runs[-1])
+        hi, lo = runs
+        table[name] = {k: (hi[k] - lo[k]) / (2 * rel * base[k]) if base[k] != 0 else float("nan")
+                       for k in CAVITY_OUTCOMES}
+        table[name]["plus_minus"] = {k: [hi[k], lo[k]] for k in CAVITY_OUTCOMES}
+    base.pop("series", None)
+    return dict(base=base, relative_step=rel, injected_volume_m3=injected_volume, elasticities=table)
