@@ -262,11 +262,14 @@ def _small_window(pos, rad, scene, k):
                       for i, n in enumerate(evs.FLUID_PARAMS)}, **fw)
 
 
-CAVITY_VOLUME = None  # set below from the base run
+#: The injected volume at which the cavity is read [m³]: ~0.6 port volumes π r_in² h of the tiny
+#: scene, ~10 % of its pore space at φ0 = 0.77 (some 20 pores: a short window of the run).
+CAVITY_VOLUME = 1.5e-10
 TINY_PACK = ROOT / "benchmarks" / ".cache" / "packing_tiny_0.77_seed7.h5"
 
 
-def cavity_part(theta=120.0, phi0=0.77, rel=0.02, volume_pores=None, injected_volume=None):
+def cavity_part(theta=120.0, phi0=0.77, rel=0.02, injected_volume=None,
+                params=("contact_angle", "shear_modulus", "friction", "injection_rate", "surface_tension")):
     """Cavity growth of a coupled run on the tiny scene (θ = 120°, φ0 = 0.77, Ca* = 0.5):
     central-difference secants (±rel) of the cavity at a fixed injected volume."""
     from jwet.grains.packing import pack
@@ -283,11 +286,23 @@ def cavity_part(theta=120.0, phi0=0.77, rel=0.02, volume_pores=None, injected_vo
     fluid = fi.paper_fluids(theta, q)
     v_star = CAVITY_VOLUME if injected_volume is None else injected_volume
     t0 = time.perf_counter()
-    out = outc.cavity_growth_elasticities(pk, fluid, GrainMaterial(), v_star, rel=rel,
-                                          progress=lambda name, r: print(f"  {name}: {({k: r[k] for k in outc.CAVITY_OUTCOMES})} "
-                                                                         f"steps {r['coupling_steps']} {r['wall_s']:.0f} s", flush=True))
-    out.update(scene="tiny (R_out 2.5 mm), seed 7", theta_deg=theta, phi0=phi0, n_grains=int(pk.n_grains),
-               capillary_number=0.5, wall_s_all_runs=time.perf_counter() - t0)
+
+    def show(name, r):
+        print(f"  {name}: {({k: r[k] for k in outc.CAVITY_OUTCOMES})} steps {r['coupling_steps']} {r['wall_s']:.0f} s",
+              flush=True)
+
+    base = outc.cavity_growth(pk, fluid, GrainMaterial(), v_star)
+    show("base", base)
+    out = dict(scene="tiny (R_out 2.5 mm), seed 7", theta_deg=theta, phi0=phi0, n_grains=int(pk.n_grains),
+               capillary_number=0.5, base_series=base["series"], elasticities={})
+    for name in params:
+        one = outc.cavity_growth_elasticities(pk, fluid, GrainMaterial(), v_star, rel=rel, params=(name,),
+                                              base=base, progress=show)
+        out.update({k: v for k, v in one.items() if k != "elasticities"})
+        out["elasticities"].update(one["elasticities"])
+        out["wall_s_all_runs"] = time.perf_counter() - t0
+        # partial results after each parameter (a long part on a loaded machine)
+        OUT.write_text(json.dumps({**json.loads(OUT.read_text()), "cavity_growth": out}, indent=1))
     return out
 
 

@@ -6,6 +6,13 @@ whole run — P_inj at breakthrough, its maximum, the breakthrough time — are 
 functions of the parameters. Their sensitivity is reported as the elasticity of a central
 difference over a finite relative step (``rel``, 2 % by default): a secant through the
 jumps, not a derivative.
+
+The same holds for the cavity growth of a coupled run (grains moving,
+:func:`cavity_growth`): each coupling step is a flow advance to the next invasion (an
+event) and a relaxation with its own stopping rule, so the cavity after a fixed injected
+volume is read from forward runs and its sensitivity is a central-difference secant too
+(:func:`cavity_growth_elasticities`). What has a derivative is one relaxation under fixed
+loads (:mod:`jwet.sensitivity.equilibrium`, e.g. the cavity radius of a loaded pack).
 """
 
 from __future__ import annotations
@@ -99,19 +106,21 @@ def cavity_growth(packing, fluid: fi.FluidProperties, material, injected_volume:
 def cavity_growth_elasticities(packing, fluid: fi.FluidProperties, material, injected_volume: float,
                                rel: float = 0.02, params=("contact_angle", "surface_tension", "injection_rate",
                                                           "shear_modulus", "friction"),
-                               options=None, progress=None) -> dict:
+                               options=None, progress=None, base: dict | None = None) -> dict:
     """{param: {outcome: (y(p(1+rel)) − y(p(1−rel))) / (2 rel y(p))}} of :func:`cavity_growth`
     at V* and the base outcomes: central-difference secants (every coupling step is a
     flow advance to the next invasion, an event, and a relaxation with its own stopping
     rule: the outcome jumps with the event sequence, so no derivative exists over the run).
     Fluid parameters (:data:`jwet.sensitivity.events.FLUID_PARAMS`) vary the fluid, the
-    others (``shear_modulus``, ``friction``, ``poisson_ratio``) the material."""
+    others (``shear_modulus``, ``friction``, ``poisson_ratio``) the material. ``base``: the
+    outcomes at the nominal parameters when already computed (not rerun)."""
     from jwet.params import GrainMaterial
 
     material = GrainMaterial() if material is None else material
-    base = cavity_growth(packing, fluid, material, injected_volume, options=options)
-    if progress is not None:
-        progress("base", base)
+    if base is None:
+        base = cavity_growth(packing, fluid, material, injected_volume, options=options)
+        if progress is not None:
+            progress("base", base)
     p0 = np.asarray(evs.fluid_vector(fluid))
     table = {}
     for name in params:
@@ -132,5 +141,5 @@ def cavity_growth_elasticities(packing, fluid: fi.FluidProperties, material, inj
         table[name] = {k: (hi[k] - lo[k]) / (2 * rel * base[k]) if base[k] != 0 else float("nan")
                        for k in CAVITY_OUTCOMES}
         table[name]["plus_minus"] = {k: [hi[k], lo[k]] for k in CAVITY_OUTCOMES}
-    base.pop("series", None)
+    base = {k: v for k, v in base.items() if k != "series"}
     return dict(base=base, relative_step=rel, injected_volume_m3=injected_volume, elasticities=table)

@@ -152,3 +152,30 @@ def test_gmres_and_vmap(mini_loaded):
     batched = jax.jit(jax.vmap(lambda g, mu: dphi(g, mu, "dense")))(gs, mus)
     seq = np.array([float(dense(g, mu)) for g, mu in zip(gs, mus)])
     np.testing.assert_allclose(np.asarray(batched), seq, rtol=1e-10)
+
+
+@pytest.mark.slow
+def test_newton_krylov_root_equals_dense_root(mini_loaded):
+    """newton_solver="gmres" (matrix-free: what scales to the small scene) finds the dense
+    Newton's root and, with the GMRES tangent solve, its derivative. Both solves are
+    Tikhonov-shifted/min-norm only in the floppy directions (rattlers), so the roots agree
+    where the pack is stiff: centres to 1e-9 of the mean radius (the GMRES tolerance 1e-12
+    on a stiffness spread over ~1e3), the residual ratio of the Krylov root below 1e-10,
+    and dP/dG to 1e-6 relative (as GMRES against dense tangents in test_gmres_and_vmap)."""
+    lp, ref, prm, mat, window = mini_loaded
+    g0, mu0 = float(mat.shear_modulus), float(mat.friction)
+
+    def run(solver):
+        def f(g):
+            p = _with(prm, g, mu0)
+            q = eq.equilibrium(ref, p, newton_steps=6, solver=solver, newton_solver=solver)
+            return q[0], eq.pack_measures(q, ref, p, window).pressure, eq.residual_ratio(q, ref, p)
+        (x, pr, ratio), (_, dp, _) = jax.jit(lambda g: jax.jvp(f, (g,), (1.0,)))(g0)
+        return x, float(dp), float(ratio)
+
+    xd, dpd, _ = run("dense")
+    xg, dpg, ratio_g = run("gmres")
+    r_bar = float(jnp.mean(lp.grains.radius))
+    assert float(jnp.max(jnp.abs(xg - xd))) < 1e-9 * r_bar
+    assert ratio_g < 1e-10
+    assert dpg == pytest.approx(dpd, rel=1e-6)
