@@ -15,7 +15,11 @@ On the mini pack (jwet.sensitivity.examples: 93 grains, 222 pores), at the paper
 3. the run to breakthrough: central differences (±2 %) of P_inj at breakthrough, its
    maximum and the breakthrough time in (θ, γ, η_def, Q) (forward runs: the event sequence
    changes over a whole run, so these are finite differences, not derivatives);
-4. θ recovered by optax's SGD from a synthetic P_inj(t) made at θ = 120°, starting at 96° (−20 %).
+4. θ recovered by optax's SGD from a synthetic P_inj(t) made at θ = 120°, starting at 96° (−20 %);
+5. (``small_window``, ``small_equilibrium``) parts 1–2's cost comparison on the ``small`` scene
+   (582 grains, 1248 pores), with the dense and the matrix-free (GMRES) equilibrium solves;
+6. (``cavity_growth``) the cavity of a coupled tiny run (θ = 120°, φ0 = 0.77) after a fixed
+   injected volume: central differences (±2 %) in θ, G, μ, Q, γ (forward runs).
 
 Compile time is reported apart from run time (the median of 3 runs). Other work shared
 the 2 CPU cores while this ran: timings are noisy, compare the ratios.
