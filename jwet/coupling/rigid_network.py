@@ -14,6 +14,7 @@ import numpy as np
 from jwet.flow.capillary import inscribed_radius
 from jwet.flow.interface import FlowNetwork
 from jwet.flow.quasistatic import GAMMA, Invasion, InvasionNetwork, invade
+from jwet.flow.throats import throat_entry_pressure as throat_entry_pressure_law
 from jwet.network import (
     bead_floor_aperture,
     grain_ids,
@@ -30,8 +31,9 @@ def invasion_network(topology, geometry, positions, radii, spec, *, floor_width=
 
     ``closed`` comes from ``geometry.throat_width`` ≤ 0 on pore–pore throats between two
     grains. ``floor_width``: None (default) for the bead floor aperture of each pair,
-    :func:`jwet.network.bead_floor_aperture` at the mean radius of its two grains; a float
-    for one width everywhere; 0 seals touching throats.
+    :func:`jwet.network.bead_floor_aperture` at the mean radius of its two grains (Eq. (2),
+    and (2b) for pairs larger than the gap: no clipping); a float for one width everywhere;
+    0 seals touching throats.
     """
 
     pos, rad = vertex_arrays(np.asarray(positions), np.asarray(radii), spec)
@@ -51,14 +53,8 @@ def invasion_network(topology, geometry, positions, radii, spec, *, floor_width=
             closed[a, m[0]] = True
     rp = rad[pv]
     r_mean = 0.5 * (rp[:, [1, 2, 0]] + rp[:, [2, 0, 1]])            # the two grains of throat m
-    if floor_width is None:
-        # Eq. (2) of conductance.py holds for 2R ≤ h (and turns negative for R > 0.53 h):
-        # the largest beads of the size distribution (R up to 1.25 R̄ > h/2) are clipped to h/2.
-        wf = bead_floor_aperture(np.minimum(r_mean, 0.5 * float(spec.gap)), float(spec.gap))
-    else:
-        wf = np.full((p, 3), float(floor_width))
     vg = grain_ids(pv, spec) >= 0
-    wf = np.where(vg[:, [1, 2, 0]] & vg[:, [2, 0, 1]] & (nb >= 0), wf, 0.0)   # grain–grain throats
+    wf = _floor_width(r_mean, vg[:, [1, 2, 0]] & vg[:, [2, 0, 1]] & (nb >= 0), spec, floor_width)
     return InvasionNetwork(
         centres=jnp.asarray(pos[pv]), radii=jnp.asarray(rp), neighbors=jnp.asarray(nb),
         closed=jnp.asarray(closed), floor_width=jnp.asarray(wf),
@@ -66,6 +62,41 @@ def invasion_network(topology, geometry, positions, radii, spec, *, floor_width=
         pore_inlet=jnp.asarray(topology.pore_inlet), pore_outlet=jnp.asarray(topology.pore_outlet),
         throat_conns=jnp.asarray(conns), throat_mask=jnp.asarray(tmask),
         inner_radius=jnp.asarray(float(spec.inner_radius)), gap=jnp.asarray(float(spec.gap)))
+
+
+def _floor_width(r_mean, grain_pair, spec, floor_width):
+    """w_floor of grain–grain throats (0 elsewhere): Eqs. (2)/(2b) of
+    :mod:`jwet.network.conductance` at the pair's mean radius, or one given width."""
+    if floor_width is None:
+        wf = np.asarray(bead_floor_aperture(r_mean, float(spec.gap)))
+    else:
+        wf = np.full(np.shape(r_mean), float(floor_width))
+    return np.where(grain_pair, wf, 0.0)
+
+
+def throat_entry_pressure(topology, geometry, positions, radii, spec, theta_deg, *, gamma=GAMMA,
+                          floor_width=None) -> np.ndarray:
+    """(T,) entry pressure of every throat [Pa], OpenPNM's ``throat.entry_pressure`` (host side).
+
+    P_e = γ(κ_t − 2 cos θ / h) with κ_t of the throat alone (:func:`jwet.flow.throats.throat_curvature`:
+    the burst of its two vertices, or the floor law −2 cos θ / w_floor between touching or
+    nearly touching grains; docs/model.md §R4.4). The inlet curvature 1/R_in is not folded
+    in. NaN on the throats to the inlet and outlet nodes (the port and the rim are open
+    boundaries, not throats between two vertices) and on padded lanes; +inf on sealed throats
+    (``floor_width=0``). ``floor_width`` as in :func:`invasion_network`.
+    """
+    pos, rad = vertex_arrays(np.asarray(positions), np.asarray(radii), spec)
+    conns = np.asarray(topology.throat_conns)
+    tv = np.asarray(topology.throat_vertices)
+    p = spec.max_pores
+    pp = np.asarray(topology.throat_mask) & (conns[:, 0] < p) & (conns[:, 1] < p) & (tv[:, 0] >= 0) & (tv[:, 1] >= 0)
+    u, v = np.where(pp, tv[:, 0], 0), np.where(pp, tv[:, 1], 0)
+    grains = pp & (u < spec.n_grains) & (v < spec.n_grains)
+    closed = grains & (np.asarray(geometry.throat_width) <= 0.0)
+    wf = _floor_width(0.5 * (rad[u] + rad[v]), grains, spec, floor_width)
+    d = np.linalg.norm(pos[u] - pos[v], axis=1)
+    pe = np.asarray(throat_entry_pressure_law(d, rad[u], rad[v], wf, theta_deg, gamma, float(spec.gap), closed))
+    return np.where(pp, pe, np.nan)
 
 
 def quasistatic_invasion(positions, radii, scene, theta_deg, *, events="all", gamma=GAMMA,

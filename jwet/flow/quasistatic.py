@@ -15,8 +15,8 @@ lowest entry pressure
 neighbours, :func:`jwet.flow.capillary.pore_threshold`; ``events="burst"`` keeps only the
 bursts), ties broken by the lowest pore id. Its DEFENDING neighbours become FRONT, the
 thresholds of its neighbours are updated (their meniscus sets changed), then the defending
-clusters cut off from the outlet are TRAPPED (:func:`jwet.flow.trapping.mark_trapped`) and
-never invaded. The run stops at breakthrough (the invaded pore is attached to the outlet
+clusters cut off from the outlet are TRAPPED (the rule of :func:`jwet.flow.trapping.mark_trapped`)
+and never invaded. The run stops at breakthrough (the invaded pore is attached to the outlet
 node) or when no FRONT pore is left.
 
 Applied pressure and avalanches. With P_e,k the entry pressure of the k-th invasion, the
@@ -33,20 +33,19 @@ Choices (docs/quasistatic.md):
 * Inlet: the invading fluid fills the port disk (radius R_in); its meniscus there is a
   circle of in-plane curvature κ_in = 1/R_in, the threshold of every pore attached to the
   inlet node (kind :data:`INLET`), combined by min with the pore's own menisci.
-* Touching grains: a pore–pore throat between two grains with width w ≤ 0 (floor
-  aperture case of :mod:`jwet.network.conductance`) gets the classical slot curvature
-  κ_floor = 2 / w_floor at the bead floor aperture of the pair,
-  w_floor = ``bead_floor_aperture(min(R̄, h/2), h)``, R̄ = (R_i + R_j)/2 (the law holds for
-  2R ≤ h), for every θ: the largest burst curvature of a slot of that width
-  (κ_burst·w/2 ≤ 1), so it is high in drainage and imbibition alike. The floor also caps
-  every open grain–grain throat, κ = min(κ_event, 2/w_floor), as the conductance uses
-  max(w, w_floor): a nearly touching pair (w of a few µm) is never harder to pass than a
-  touching one (without the cap one 3 µm throat set P_app ≈ 180 γ/d on the loose tiny
-  pack). Per-pair values keep the thresholds distinct (a single constant would tie 60 % of
-  the throats of a dense pack, and the invasion order would then be decided by the tie
-  rule). The arc takes part in no touch or overlap (the arc geometry of overlapping disks
-  is not physical). ``floor_width=0`` seals those throats (κ = +inf) and drops the cap; a
-  positive float sets one w_floor for all.
+* Touching grains: a pore–pore throat between two grains with w ≤ 0 is open through the
+  opening above and below the contact, the slot of the floor aperture w_floor of the pair
+  (:mod:`jwet.network.conductance`, Eqs. (2)/(2b) at the mean radius R̄ = (R_i + R_j)/2). Its
+  threshold is the Young–Laplace curvature of that slot, κ_floor = −2 cos θ / w_floor
+  (:mod:`jwet.flow.throats`, docs/model.md §R4.4): positive in drainage, negative in
+  imbibition. The floor also caps the open grain–grain throats narrower than it
+  (0 < w < w_floor, where the conductance uses w_floor): κ = min(κ_event, κ_floor), so a
+  nearly touching pair is never harder to pass than a touching one (without the cap one 3 µm
+  throat set P_app ≈ 180 γ/d on the loose tiny pack). Per-pair values keep the thresholds
+  distinct (a single constant would tie 60 % of the throats of a dense pack, and the
+  invasion order would then be decided by the tie rule). The arc takes part in no touch or
+  overlap (the arc geometry of overlapping disks is not physical). ``floor_width=0`` seals
+  those throats (κ = +inf) and drops the cap; a positive float sets one w_floor for all.
 * Ghost vertices (the port vertex and the rim ring, radius 0) enter the thresholds as
   disks of zero radius: the cavity and rim pores get whatever (1) gives.
 
@@ -54,20 +53,27 @@ Implementation. On a rigid pack a pore's threshold depends only on which of its 
 throats hold menisci, so :func:`threshold_table` evaluates ``pore_threshold`` once for the
 7 non-empty meniscus sets of every pore (plus the inlet) and the invasion loop looks the
 threshold up by a 3-bit mask: "recomputing the thresholds of the pores whose neighbours
-changed" is an update of their masks. The loop is a ``lax.while_loop`` over invasions on
-fixed-size arrays (jit; vmap over θ), one :func:`mark_trapped` per invasion.
+changed" is an update of their masks. The invasion runs in two steps (Masson, Comput. Phys.
+Commun. 198, 31 (2016)): a ``lax.while_loop`` of invasion percolation *without* trapping
+(argmin over the front, O(1) neighbour update), then trapping decided once by
+:func:`jwet.flow.trapping.trapped_on_invasion` (pore k is trapped iff it had no path to the
+outlet through pores invaded after it). A trapped cluster is bounded by invaded pores, so
+invading it changes no other pore's meniscus set or front: the untrapped steps, in order, are
+the invasion with trapping after every step. jit; vmap over θ.
 """
 
 from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jwet.flow import capillary as cap
+from jwet.flow import throats as th_
 from jwet.flow import trapping as tr
 from jwet.flow.status import STATUS_NAMES as _STATUS_NAMES
 from jwet.flow.status import FlowStatus as _FS
@@ -173,10 +179,11 @@ class ThresholdTable:
 def threshold_table(net: InvasionNetwork, theta_deg, events: str = "all") -> ThresholdTable:
     """Tabulate κ_t over the 8 meniscus sets of each pore (module docstring).
 
-    κ_t(s) = min(κ_pore(s ∩ open), min_{m ∈ s, grain–grain} κ_floor,m, κ_in if the pore is an
-    inlet pore); κ_pore from :func:`capillary.pore_threshold` (``events="all"``) or the
-    burst curvatures alone (``events="burst"``); κ_floor = 2/w_floor of the touching
-    throat, also a cap on the open ones; κ_in = 1/R_in. Ties between kinds go to the earlier in that list.
+    κ_t(s) = min(κ_pore(s ∩ open), min_{m ∈ s, floor throat} κ_floor,m, κ_in if the pore is
+    an inlet pore); κ_pore from :func:`capillary.pore_threshold` (``events="all"``) or the
+    burst curvatures alone (``events="burst"``); κ_floor = −2 cos θ / w_floor of a throat
+    between grains narrower than its floor (touching included, :mod:`jwet.flow.throats`,
+    docs/model.md §R4.4); κ_in = 1/R_in. Ties between kinds go to the earlier in that list.
     """
     if events not in ("all", "burst"):
         raise ValueError("events must be 'all' or 'burst'")
@@ -189,7 +196,8 @@ def threshold_table(net: InvasionNetwork, theta_deg, events: str = "all") -> Thr
     dist = jnp.linalg.norm(cj - ci, axis=-1)
     kb = cap.burst_curvature(dist, ri, rj, theta)                     # (P, 3)
     wf = net.floor_width
-    kf = jnp.where(wf > 0, 2.0 / jnp.where(wf > 0, wf, 1.0), jnp.inf)   # (P, 3)
+    # floor throats (touching, or narrower than the floor): κ_floor = −2cosθ/w_floor (throats.py)
+    kf = jnp.where(th_.is_floor_throat(dist - ri - rj, wf, closed), th_.floor_curvature(wf, theta), jnp.inf)
     men_open = bits[None] & ~closed[:, None, :]                       # (P, 8, 3)
     men_any = bits[None] & (wf > 0)[:, None, :]
     if events == "all":
@@ -245,6 +253,28 @@ class Invasion:
     status: jax.Array
 
 
+class _Step(NamedTuple):
+    """Carry of the invasion loop (invasion percolation without trapping, module docstring)."""
+
+    state: jax.Array      #: (P,) int8 DEFENDING / FRONT / INVADED
+    mask: jax.Array       #: (P,) int32 meniscus set of every pore (bit m: throat m)
+    key: jax.Array        #: (P,) κ_t of the front pores, +inf elsewhere [1/m]
+    step: jax.Array       #: (P,) int32 step at which each pore was invaded, −1: not (yet)
+    order: jax.Array      #: (P,) int32 pore invaded at step k
+    kappa: jax.Array      #: (P,) κ_t of step k
+    kind: jax.Array       #: (P,) int32 event kind of step k
+    k: jax.Array          #: () int32 steps made
+    status: jax.Array     #: () int32
+
+
+def _back_slots(nb):
+    """(P, 3) slot m' of pore nb[p, m] whose throat leads back to p (0 where there is none)."""
+    p = nb.shape[0]
+    other = nb[jnp.clip(nb, 0, p - 1)]                                   # (P, 3, 3)
+    hit = (other == jnp.arange(p, dtype=nb.dtype)[:, None, None]) & (nb >= 0)[..., None]
+    return jnp.argmax(hit, axis=-1).astype(jnp.int32), jnp.any(hit, axis=-1)
+
+
 @functools.partial(jax.jit, static_argnames=("events", "max_invasions", "stop_at_breakthrough"))
 def invade(net: InvasionNetwork, theta_deg, *, events: str = "all", gamma=GAMMA,
            max_invasions: int | None = None, stop_at_breakthrough: bool = True) -> Invasion:
@@ -267,62 +297,76 @@ def invade(net: InvasionNetwork, theta_deg, *, events: str = "all", gamma=GAMMA,
     table = threshold_table(net, theta_deg, events)
     fdt = table.kappa.dtype
     nb = net.neighbors
+    back, linked = _back_slots(nb)
     weights = jnp.array([1, 2, 4], jnp.int32)
     ids = jnp.arange(p, dtype=jnp.int32)
+    inf = jnp.asarray(jnp.inf, fdt)
 
-    state0 = jnp.where(net.pore_mask & net.pore_inlet, tr.FRONT, tr.DEFENDING).astype(jnp.int8)
-    state0 = tr.mark_trapped(state0, net.throat_conns, p, throat_mask=net.throat_mask,
-                             pore_mask=net.pore_mask)
-    init = dict(  # noqa: C408
-        state=state0, mask=jnp.zeros(p, jnp.int32), k=jnp.int32(0), status=jnp.int32(RUNNING),
-        order=jnp.full(p, -1, jnp.int32), kappa=jnp.full(p, jnp.nan, fdt),
-        kind=jnp.full(p, cap.NONE, jnp.int32), avalanche=jnp.full(p, -1, jnp.int32),
-        applied=jnp.full(p, jnp.nan, fdt), p_app=jnp.asarray(-jnp.inf, fdt), n_aval=jnp.int32(-1),
-        n_bt=jnp.int32(-1))
+    # Step 1: invasion percolation without trapping (every pore once at most).
+    front0 = net.pore_mask & net.pore_inlet
+    init = _Step(state=jnp.where(front0, tr.FRONT, tr.DEFENDING).astype(jnp.int8),
+                 mask=jnp.zeros(p, jnp.int32), key=jnp.where(front0, table.kappa[:, 0], inf),
+                 step=jnp.full(p, -1, jnp.int32), order=jnp.full(p, -1, jnp.int32),
+                 kappa=jnp.full(p, jnp.nan, fdt), kind=jnp.full(p, cap.NONE, jnp.int32),
+                 k=jnp.int32(0), status=jnp.int32(RUNNING))
 
-    def current(c):
-        kap = table.kappa[ids, c["mask"]]
-        return jnp.where(c["state"] == tr.FRONT, kap, jnp.inf)
-
-    def cond(c):
-        return c["status"] == RUNNING
-
-    def body(c):
-        kap = current(c)
-        t = jnp.argmin(kap).astype(jnp.int32)       # first minimum: ties to the lowest id
-        k_t = kap[t]
+    def body(c: _Step) -> _Step:
+        t = jnp.argmin(c.key).astype(jnp.int32)     # first minimum: ties to the lowest id
+        k_t = c.key[t]
         found = jnp.isfinite(k_t)
-        k = c["k"]
-        pe = cap.entry_pressure(k_t, gamma, theta_deg, net.gap)
-        new_aval = pe >= c["p_app"]
-        p_app = jnp.maximum(c["p_app"], pe)
-        n_aval = c["n_aval"] + new_aval.astype(jnp.int32)
-        state = c["state"].at[t].set(tr.INVADED)
-        # neighbours of t: t becomes a meniscus source through the throat they share with t
-        is_nb = (nb == t) & (nb >= 0)                                   # (P, 3)
-        mask = c["mask"] + jnp.sum(jnp.where(is_nb, weights, 0), axis=1).astype(jnp.int32)
-        touched = jnp.any(is_nb, axis=1) & (state == tr.DEFENDING) & net.pore_mask
-        state = jnp.where(touched, jnp.int8(tr.FRONT), state)
-        state = tr.mark_trapped(state, net.throat_conns, p, throat_mask=net.throat_mask,
-                                pore_mask=net.pore_mask)
-        first_bt = net.pore_outlet[t] & (c["n_bt"] < 0)
-        n_bt = jnp.where(first_bt, k + 1, c["n_bt"])
+        state = c.state.at[t].set(tr.INVADED)
+        # t's neighbours get a meniscus through the throat they share with t
+        n3 = nb[t]
+        ok3 = (n3 >= 0) & linked[t]
+        tgt = jnp.where(ok3, n3, p)                  # p: dropped
+        mask = c.mask.at[tgt].add(weights[back[t]], mode="drop")
+        open3 = ok3 & (state[jnp.clip(n3, 0, p - 1)] != tr.INVADED) & net.pore_mask[jnp.clip(n3, 0, p - 1)]
+        tgt = jnp.where(open3, n3, p)
+        state = state.at[tgt].set(jnp.int8(tr.FRONT), mode="drop")
+        key = c.key.at[t].set(inf)
+        key = key.at[tgt].set(table.kappa[jnp.clip(n3, 0, p - 1), mask[jnp.clip(n3, 0, p - 1)]], mode="drop")
         status = jnp.where(net.pore_outlet[t] & stop_at_breakthrough, BREAKTHROUGH, RUNNING)
-        status = jnp.where((status == RUNNING) & (k + 1 >= cap_k), MAX_STEPS, status)
-        upd = dict(  # noqa: C408
-            state=state, mask=mask, k=k + 1, status=status.astype(jnp.int32),
-            order=c["order"].at[k].set(t), kappa=c["kappa"].at[k].set(k_t),
-            kind=c["kind"].at[k].set(table.kind[t, c["mask"][t]]),
-            avalanche=c["avalanche"].at[k].set(n_aval), applied=c["applied"].at[k].set(p_app),
-            p_app=p_app, n_aval=n_aval, n_bt=n_bt)
-        stop = dict(c, status=jnp.int32(NO_FRONT))
-        return jax.tree.map(lambda a, b: jnp.where(found, a, b), upd, stop)
+        status = jnp.where((status == RUNNING) & (c.k + 1 >= p), MAX_STEPS, status)
+        upd = _Step(state=state, mask=mask, key=key, step=c.step.at[t].set(c.k),
+                    order=c.order.at[c.k].set(t), kappa=c.kappa.at[c.k].set(k_t),
+                    kind=c.kind.at[c.k].set(table.kind[t, c.mask[t]]), k=c.k + 1,
+                    status=status.astype(jnp.int32))
+        return jax.tree.map(lambda a, b: jnp.where(found, a, b), upd,
+                            c._replace(status=jnp.int32(NO_FRONT)))
 
-    out = jax.lax.while_loop(cond, body, init)
-    pe = jnp.where(out["order"] >= 0,
-                   cap.entry_pressure(out["kappa"], gamma, theta_deg, net.gap), jnp.nan)
-    return Invasion(order=out["order"], kappa=out["kappa"], entry_pressure=pe,
-                    applied_pressure=out["applied"], kind=out["kind"], avalanche=out["avalanche"],
-                    state=out["state"], n_invaded=out["k"], n_breakthrough=out["n_bt"],
-                    n_trapped=jnp.sum(out["state"] == tr.TRAPPED).astype(jnp.int32),
-                    status=out["status"])
+    run = jax.lax.while_loop(lambda c: c.status == RUNNING, body, init)
+
+    # Step 2: trapping decided once (trapping.trapped_on_invasion); the untrapped steps, in
+    # order, are the invasion with trapping. Cap at max_invasions.
+    trapped = tr.trapped_on_invasion(run.step, net.throat_conns, p, throat_mask=net.throat_mask,
+                                     pore_mask=net.pore_mask)
+    done = jnp.arange(p) < run.k
+    keep = done & ~trapped[jnp.clip(run.order, 0, p - 1)]
+    rank = jnp.cumsum(keep.astype(jnp.int32)) - 1                      # position in the kept sequence
+    keep = keep & (rank < cap_k)
+    slot = jnp.where(keep, rank, p)
+    order = jnp.full(p, -1, jnp.int32).at[slot].set(run.order, mode="drop")
+    kappa = jnp.full(p, jnp.nan, fdt).at[slot].set(run.kappa, mode="drop")
+    kind = jnp.full(p, cap.NONE, jnp.int32).at[slot].set(run.kind, mode="drop")
+    n_inv = jnp.sum(keep).astype(jnp.int32)
+    valid = ids < n_inv
+    pe = jnp.where(valid, cap.entry_pressure(kappa, gamma, theta_deg, net.gap), jnp.nan)
+    p_app = jax.lax.cummax(jnp.where(valid, pe, -inf))
+    prev = jnp.concatenate([jnp.full(1, -inf, fdt), p_app[:-1]])
+    avalanche = jnp.where(valid, jnp.cumsum((valid & (pe >= prev)).astype(jnp.int32)) - 1, -1)
+    applied = jnp.where(valid, p_app, jnp.nan)
+    # breakthrough within the kept invasions?
+    is_out = valid & net.pore_outlet[jnp.clip(order, 0, p - 1)]
+    n_bt = jnp.where(jnp.any(is_out), jnp.argmax(is_out) + 1, -1).astype(jnp.int32)
+    status = jnp.where(stop_at_breakthrough & (n_bt > 0), BREAKTHROUGH,
+                       jnp.where(n_inv >= cap_k, MAX_STEPS, NO_FRONT)).astype(jnp.int32)
+    # final states: invaded = the kept pores; trapped = the rest cut off from the outlet;
+    # front = untrapped neighbours of the invaded pores (and the inlet pores)
+    invaded = jnp.zeros(p, bool).at[jnp.where(keep, run.order, p)].set(True, mode="drop")
+    state = jnp.where(invaded, tr.INVADED, tr.DEFENDING).astype(jnp.int8)
+    state = tr.mark_trapped(state, net.throat_conns, p, throat_mask=net.throat_mask, pore_mask=net.pore_mask)
+    near = jnp.any(invaded[jnp.clip(nb, 0, p - 1)] & (nb >= 0), axis=1) | net.pore_inlet
+    state = jnp.where((state == tr.DEFENDING) & near & net.pore_mask, jnp.int8(tr.FRONT), state)
+    return Invasion(order=order, kappa=kappa, entry_pressure=pe, applied_pressure=applied, kind=kind,
+                    avalanche=avalanche, state=state, n_invaded=n_inv, n_breakthrough=n_bt,
+                    n_trapped=jnp.sum(state == tr.TRAPPED).astype(jnp.int32), status=status)

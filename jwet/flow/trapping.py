@@ -22,6 +22,7 @@ it contains. Jittable and vmappable (integer outputs; nothing to differentiate).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -171,3 +172,86 @@ def mark_trapped(pore_state, conns, n_pores: int, *, defending_throat=None, thro
     reach = component_of(conns, n_pores + 2, n_pores + 1, throat_mask=edge, node_mask=node_mask)
     trapped = on_side & ~reach[:n_pores]
     return jnp.where(trapped, jnp.asarray(TRAPPED, state.dtype), state)
+
+
+class _Bottleneck(NamedTuple):
+    """Carry of the sweeps of :func:`trapped_on_invasion`."""
+
+    value: jax.Array     #: (P + 2,) int32, V of every node (−1: no path to the outlet yet)
+    changed: jax.Array   #: () bool
+    sweeps: jax.Array    #: () int32
+
+
+def trapped_on_invasion(invasion_step, conns, n_pores: int, *, throat_mask=None, pore_mask=None,
+                        max_sweeps=None):
+    """Which pores of an invasion *without* trapping the trapping rule would have kept out.
+
+    The two-step form of invasion percolation with trapping (Masson, Comput. Phys. Commun.
+    198, 31 (2016); the trapping pass of OpenPNM's ``InvasionPercolation``): run the invasion
+    without trapping, then decide trapping once for all. Pore k, invaded at step t_k, was
+    cut off from the outlet at that moment iff no path joins it to the outlet node through
+    pores that are still defending then (invaded later, t > t_k, or never) along throats of
+    the defending graph (:func:`defending_throats`: pore–pore and pore–outlet throats; the
+    inlet node is never on the defending side). With the bottleneck value
+
+        V(outlet) = ∞,   V(u) = min(t_u, max_{w ~ u} V(w)),                           (1)
+
+    the largest over paths u → outlet of the smallest step on the path, pore k is trapped
+    iff M_k = max_{w ~ k} V(w) ≤ t_k. (1) is found by parallel sweeps from V = −1
+    (Bellman–Ford for the widest path: V only grows, one hop per sweep), so the cost is
+    O(T) per sweep, a number of sweeps of the order of the path lengths to the outlet, once
+    per invasion instead of a component labelling after every invasion.
+
+    Why the untrapped subsequence is exactly the invasion *with* trapping: a trapped cluster
+    is bounded by invaded pores only, so invading it exposes no throat outside it and changes
+    no other pore's meniscus set; removing its invasions leaves the order of the others.
+
+    Args:
+      invasion_step: (P,) int, the step t (0 … P−1) at which each pore is invaded, −1 for a
+        pore never invaded (it counts as t = P, and is trapped iff M < P: all the pores
+        never invaded are defending together at the end).
+      conns: (T, 2) node ids (pores 0…P−1, inlet P, outlet P+1).
+      n_pores: static P.
+      throat_mask: (T,) bool, or None.
+      pore_mask: (P,) bool, or None (masked pores are not nodes; they come out False).
+      max_sweeps: static cap on the sweeps (default P + 2, enough for any graph).
+    Returns:
+      (P,) bool, pore k was trapped when (or before) the invasion without trapping took it;
+      for pores never invaded: trapped at the end.
+    """
+    conns = jnp.asarray(conns)
+    p = int(n_pores)
+    n = p + 2
+    cap = n if max_sweeps is None else int(max_sweeps)
+    step = jnp.asarray(invasion_step, jnp.int32)
+    never = step < 0
+    step = jnp.where(never, p, step)
+    big = jnp.int32(jnp.iinfo(jnp.int32).max)
+    a, b = conns[:, 0], conns[:, 1]
+    node_ok = jnp.ones(p, bool) if pore_mask is None else jnp.asarray(pore_mask, bool)
+    node_ok = jnp.concatenate([node_ok, jnp.array([False, True])])          # inlet out, outlet in
+    ok = (a >= 0) & (a < n) & (b >= 0) & (b < n) & (a != b)
+    ac, bc = jnp.clip(a, 0, n - 1), jnp.clip(b, 0, n - 1)
+    ok = ok & node_ok[ac] & node_ok[bc]
+    if throat_mask is not None:
+        ok = ok & throat_mask
+    src = jnp.concatenate([jnp.where(ok, ac, n), jnp.where(ok, bc, n)]).astype(jnp.int32)   # n: dump slot
+    dst = jnp.concatenate([jnp.where(ok, bc, n), jnp.where(ok, ac, n)]).astype(jnp.int32)
+    t_node = jnp.concatenate([step, jnp.array([-1, 0], jnp.int32)])         # inlet: never a path
+    t_node = jnp.where(node_ok, t_node, -1)
+    outlet = jnp.arange(n) == p + 1
+    v0 = jnp.where(outlet, big, -1).astype(jnp.int32)
+
+    def best_neighbour(v):
+        ext = jnp.concatenate([v, jnp.array([-1], jnp.int32)])
+        return jax.ops.segment_max(ext[src], dst, num_segments=n + 1)[:n]
+
+    def body(c: _Bottleneck) -> _Bottleneck:
+        new = jnp.where(outlet, big, jnp.minimum(t_node, best_neighbour(c.value)))
+        new = jnp.maximum(new, c.value)
+        return _Bottleneck(new, jnp.any(new != c.value), c.sweeps + 1)
+
+    out = jax.lax.while_loop(lambda c: c.changed & (c.sweeps < cap), body,
+                             _Bottleneck(v0, jnp.bool_(True), jnp.int32(0)))
+    m = best_neighbour(out.value)[:p]
+    return node_ok[:p] & jnp.where(never, m < step, m <= step)

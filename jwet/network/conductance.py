@@ -24,7 +24,21 @@ one bead wide (2R), as in docs/model.md §R3.2:
 
     w_floor = 8 R³ [h − (15π/8 − 4) R] / h³                                     (2)
 
-= 34.9 µm = 0.116 d for the paper's R = 150 µm, h = 330 µm (docs/model.md §R3.2: 1.04e-16 m⁴). For
+= 34.9 µm = 0.116 d for the paper's R = 150 µm, h = 330 µm (docs/model.md §R3.2: 1.04e-16 m⁴).
+
+Beads larger than the gap (2R > h: the scene's size distribution reaches R = 1.25 R̄ = 187 µm,
+h/2 = 165 µm) are spheres cut by the plates: no layers above and below, the same lens
+width(z) over |z| ≤ h/2. With a = h/(2R) ≤ 1,
+
+    w_floor = 8 R⁴ F(a) / h³,   F(a) = ∫_{−a}^{a} (1 − √(1 − u²))³ du
+            = 2 [4a − a³ − 2(a s + asin a) + asin(a)/8 − a s (1 − 2a²)/8],  s = √(1 − a²),   (2b)
+
+(expanding (1 − s)³ with s² = 1 − u²: 4 − 3u² − (4 − u²) s); F(1) = 6 − 15π/8, so (2b)
+meets (2) at 2R = h with the same value and slope (18.07 µm there). w_floor is largest at
+R = 3h/(4(15π/8 − 4)) = 0.40 h and falls for larger beads on both branches: at a fixed gap a
+larger pair leaves thinner layers above and below (h/2 − R) and flatter flanks at the
+contact. Before (2b) every pair with R̄ ≥ h/2 was clipped to R̄ = h/2, i.e. one and the
+same aperture 18.07 µm. For
 w > 0 the same sum (layers above and below still one bead wide) gives 1.46e-16 m⁴ at
 w = 45 µm, i.e. w_eq = 48.6 µm ≈ w: the law (1) follows the bead estimate within 25 %
 from touching grains to w = d/2 (ratios 0.81 to 1.23). The floor keeps touching
@@ -47,12 +61,17 @@ VISCOSITY_OIL = 0.34
 
 
 def bead_floor_aperture(radius, gap):
-    """Equivalent Hele-Shaw width of the opening round two touching beads, Eq. (2).
-
-    Valid for 2R ≤ h (the beads fit in the gap). Works on floats and arrays.
-    """
+    """Equivalent Hele-Shaw width of the opening round two touching beads [m]: Eq. (2) for
+    2R ≤ h, Eq. (2b) (spheres cut by the plates) for 2R > h. Works on floats and arrays."""
     c = 15.0 * math.pi / 8.0 - 4.0
-    return 8.0 * radius**3 * (gap - c * radius) / gap**3
+    r = jnp.asarray(radius, jnp.result_type(float))
+    fits = 2.0 * r <= gap
+    small = 8.0 * r**3 * (gap - c * r) / gap**3
+    a = jnp.where(fits, 1.0, gap / (2.0 * jnp.where(fits, 1.0, r)))
+    s = jnp.sqrt(jnp.maximum(1.0 - a * a, 0.0))
+    asn = jnp.arcsin(jnp.clip(a, -1.0, 1.0))
+    f = 2.0 * (4.0 * a - a**3 - 2.0 * (a * s + asn) + asn / 8.0 - a * s * (1.0 - 2.0 * a * a) / 8.0)
+    return jnp.where(fits, small, 8.0 * r**4 * f / gap**3)
 
 
 def default_floor_aperture(spec) -> float:

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from ip_reference import invasion_percolation, network_thresholds
+from ip_reference import burst_bisection, invasion_percolation
 
 from jwet.coupling import rigid_network
 from jwet.flow import capillary as cap
@@ -52,6 +52,48 @@ def all_events(padded):
     thetas = jnp.array([140.0, 120.0, 90.0, 60.0, 46.0])
     run = jax.jit(jax.vmap(lambda net, t: qs.invade(net, t, events="all"), in_axes=(None, 0)))
     return thetas, {phi: run(net, thetas) for phi, net in padded.items()}
+
+
+def network_thresholds(spec, topology, geometry, positions, radii, theta_deg):
+    """Pore–pore throats (a, b), their thresholds κ and the boundary pores, for the reference.
+
+    Written out apart from jwet.flow: burst curvatures by bisection (ip_reference), and the
+    floor law of docs/model.md §R4.4 — a throat between grains whose in-plane gap w is below
+    its floor aperture w_floor (touching included) gets κ = −2 cos θ / w_floor (touching) or
+    min(κ_burst, −2 cos θ / w_floor) (open), w_floor the slot-flow width of the pair's mean
+    radius R̄ by quadrature, (1/h³) ∫ width(z)³ dz over the gap (width 2R̄ in the layers above
+    and below a bead that fits the gap, the lens 2R̄ − 2√(R̄² − z²) elsewhere).
+    """
+    from scipy.integrate import quad
+
+    from jwet.network.spec import ghost_positions
+
+    pos = np.vstack([np.asarray(positions), ghost_positions(spec)])
+    rad = np.concatenate([np.asarray(radii), np.zeros(spec.n_rim + 1)])
+    conns = np.asarray(topology.throat_conns)
+    tv = np.asarray(topology.throat_vertices)
+    mask = np.asarray(topology.throat_mask)
+    p, h = spec.max_pores, spec.gap
+    pp = mask & (conns[:, 0] < p) & (conns[:, 1] < p)
+    a, b = conns[pp, 0], conns[pp, 1]
+    u, v = tv[pp, 0], tv[pp, 1]
+    d = np.linalg.norm(pos[u] - pos[v], axis=1)
+    kappa = burst_bisection(d, rad[u], rad[v], theta_deg)
+    grains = (u < spec.n_grains) & (v < spec.n_grains)
+    width = np.asarray(geometry.throat_width)[pp]
+
+    def w_floor(r):
+        lens = lambda z: (2 * r - 2 * np.sqrt(max(r * r - z * z, 0.0))) ** 3 if abs(z) < r else (2 * r) ** 3  # noqa: E731
+        return quad(lens, -h / 2, h / 2, points=[-r, r] if r < h / 2 else None, epsabs=0, epsrel=1e-12,
+                    limit=200)[0] / h**3
+
+    wf = np.array([w_floor(0.5 * (rad[x] + rad[y])) if g else 0.0 for x, y, g in zip(u, v, grains)])
+    floor = grains & (width < wf)
+    kf = -2.0 * np.cos(np.deg2rad(theta_deg)) / np.where(floor, wf, 1.0)
+    kappa = np.where(floor & (width <= 0), kf, np.where(floor, np.minimum(kappa, kf), kappa))
+    inlet = np.flatnonzero(np.asarray(topology.pore_inlet) & np.asarray(topology.pore_mask))
+    outlet = np.asarray(topology.pore_outlet) & np.asarray(topology.pore_mask)
+    return a, b, kappa, inlet, outlet
 
 
 def pick(inv, i):
@@ -163,8 +205,10 @@ def test_trapping_in_drainage(cases, phi):
 
 def test_vmap_equals_sequential(cases):
     # The batched run (vmap over θ: one while_loop for the batch, finished lanes idle) must
-    # equal the runs one by one exactly: same integers, bitwise-equal pressures. Burst-only
-    # keeps the compilation cheap; the table is elementwise in θ, the loop is what vmap changes.
+    # equal the runs one by one: the same integers exactly, the pressures to 4 ulp (P_e is
+    # evaluated on the whole (P,) record after the loop; batched over θ, XLA may contract
+    # γκ − 2γcosθ/h into another multiply-add: 1 ulp seen). Burst-only keeps the compilation
+    # cheap; the table is elementwise in θ, the loop is what vmap changes.
     net = cases[0.84][4]
     thetas = jnp.array([150.0, 140.0, 120.0, 100.0])
     batched = jax.vmap(lambda t: qs.invade(net, t, events="burst"))(thetas)
@@ -174,7 +218,8 @@ def test_vmap_equals_sequential(cases):
         b = pick(batched, i)
         for name in ("order", "kind", "avalanche", "state", "n_invaded", "n_trapped", "status"):
             np.testing.assert_array_equal(np.asarray(getattr(one, name)), np.asarray(getattr(b, name)))
-        np.testing.assert_array_equal(np.asarray(one.applied_pressure), np.asarray(b.applied_pressure))
+        np.testing.assert_allclose(np.asarray(one.applied_pressure), np.asarray(b.applied_pressure),
+                                   rtol=4 * np.finfo(float).eps, atol=0)
 
 
 def test_padding_changes_nothing(cases, padded):
@@ -192,14 +237,17 @@ def test_padding_changes_nothing(cases, padded):
 @pytest.mark.slow
 def test_table_matches_pore_threshold(cases):
     # The lookup table is pore_threshold of each meniscus set (open throats, no inlet), capped
-    # by the floor 2/w_floor of the meniscus throats: checked to 1e-12 relative (measured
-    # 2e-14: another compilation of the same graph) on pores of the dense pack whose three
-    # throats are open.
+    # by the floor −2cosθ/w_floor of the meniscus throats narrower than their floor
+    # (docs/model.md §R4.4): checked to 1e-12 relative (measured 2e-14: another compilation
+    # of the same graph) on pores of the dense pack whose three throats are open.
     net = cases[0.84][4]
     tab = qs.threshold_table(net, 120.0, "all")
     open3 = np.flatnonzero(~np.asarray(net.closed).any(1) & ~np.asarray(net.pore_inlet))[:40]
     wf = np.asarray(net.floor_width)[open3]
-    kf = np.where(wf > 0, 2.0 / np.where(wf > 0, wf, 1.0), np.inf)
+    cen, rad = np.asarray(net.centres)[open3], np.asarray(net.radii)[open3]
+    i, j = [1, 2, 0], [2, 0, 1]
+    w = np.linalg.norm(cen[:, j] - cen[:, i], axis=-1) - rad[:, i] - rad[:, j]
+    kf = np.where((wf > 0) & (w < wf), -2.0 * np.cos(np.deg2rad(120.0)) / np.where(wf > 0, wf, 1.0), np.inf)
     for s in (1, 3, 7):
         men = jnp.asarray(np.broadcast_to(qs._BITS[s], (len(open3), 3)))
         th = cap.pore_threshold(net.centres[open3], net.radii[open3], 120.0, men)

@@ -127,3 +127,36 @@ def test_trapping_on_tiny_network(tiny_packings):
     np.testing.assert_array_equal(new == X, expect_trapped)
     np.testing.assert_array_equal(new[~expect_trapped], state[~expect_trapped])
     assert expect_trapped.sum() > 0  # the case is not trivial
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_trapped_on_invasion_equals_a_replay(seed):
+    # The once-for-all trapping decision (bottleneck sweeps) against the definition, replayed
+    # step by step with mark_trapped: pore k, invaded at step t_k of an arbitrary order, is
+    # trapped iff mark_trapped, on the state "pores with t < t_k invaded, the rest defending",
+    # marks it; a pore never invaded iff mark_trapped on the final state marks it. Random
+    # circuits with masked lanes, some pores left out of the order, one padded pore. Integers:
+    # exact.
+    conns, _, mask = random_network(seed)
+    p = 60
+    rng = np.random.default_rng(100 + seed)
+    order = rng.permutation(p)[: 45]
+    step = np.full(p, -1, np.int64)
+    step[order] = np.arange(len(order))
+    pmask = np.ones(p, bool)
+    pmask[order[-1]] = False                 # a padded pore in the middle of the order
+    got = np.asarray(tr.trapped_on_invasion(jnp.asarray(step), jnp.asarray(conns), p, throat_mask=jnp.asarray(mask),
+                                            pore_mask=jnp.asarray(pmask)))
+    want = np.zeros(p, bool)
+    for k in range(len(order) + 1):
+        state = np.where((step >= 0) & (step < k), I, D).astype(np.int8)
+        out = np.asarray(tr.mark_trapped(jnp.asarray(state), jnp.asarray(conns), p, throat_mask=jnp.asarray(mask),
+                                         pore_mask=jnp.asarray(pmask)))
+        if k < len(order):
+            want[order[k]] = out[order[k]] == X
+        else:
+            never = step < 0
+            want[never] = out[never] == X
+    want &= pmask
+    assert want.any() and (~want & pmask).any()       # both outcomes occur
+    np.testing.assert_array_equal(got, want)
