@@ -253,12 +253,17 @@ class Invasion:
     status: jax.Array
 
 
+#: Block size of the invasion loop's priority queue (about √P at the paper scene).
+_BLOCK = 128
+
+
 class _Step(NamedTuple):
     """Carry of the invasion loop (invasion percolation without trapping, module docstring)."""
 
     state: jax.Array      #: (P,) int8 DEFENDING / FRONT / INVADED
     mask: jax.Array       #: (P,) int32 meniscus set of every pore (bit m: throat m)
-    key: jax.Array        #: (P,) κ_t of the front pores, +inf elsewhere [1/m]
+    key: jax.Array        #: (NB·B,) κ_t of the front pores, +inf elsewhere [1/m] (blocks of B)
+    block_min: jax.Array  #: (NB,) the smallest key of each block
     step: jax.Array       #: (P,) int32 step at which each pore was invaded, −1: not (yet)
     order: jax.Array      #: (P,) int32 pore invaded at step k
     kappa: jax.Array      #: (P,) κ_t of step k
@@ -301,49 +306,63 @@ def invade(net: InvasionNetwork, theta_deg, *, events: str = "all", gamma=GAMMA,
     weights = jnp.array([1, 2, 4], jnp.int32)
     ids = jnp.arange(p, dtype=jnp.int32)
     inf = jnp.asarray(jnp.inf, fdt)
+    # The front's priority queue: the keys in NB blocks of B with their block minima, so
+    # that the argmin reads NB + B entries and an update rescans only the touched blocks
+    # (a full argmin over P per step was the loop's cost).
+    nblk = -(-p // _BLOCK)
+    bids, lids = jnp.arange(nblk, dtype=jnp.int32), jnp.arange(_BLOCK, dtype=jnp.int32)
 
     # Step 1: invasion percolation without trapping (every pore once at most).
     front0 = net.pore_mask & net.pore_inlet
+    key0 = jnp.full(nblk * _BLOCK, inf, fdt).at[:p].set(jnp.where(front0, table.kappa[:, 0], inf))
     init = _Step(state=jnp.where(front0, tr.FRONT, tr.DEFENDING).astype(jnp.int8),
-                 mask=jnp.zeros(p, jnp.int32), key=jnp.where(front0, table.kappa[:, 0], inf),
+                 mask=jnp.zeros(p, jnp.int32), key=key0, block_min=jnp.min(key0.reshape(nblk, _BLOCK), axis=1),
                  step=jnp.full(p, -1, jnp.int32), order=jnp.full(p, -1, jnp.int32),
                  kappa=jnp.full(p, jnp.nan, fdt), kind=jnp.full(p, cap.NONE, jnp.int32),
                  k=jnp.int32(0), status=jnp.int32(RUNNING))
 
     def body(c: _Step) -> _Step:
-        t = jnp.argmin(c.key).astype(jnp.int32)     # first minimum: ties to the lowest id
-        k_t = c.key[t]
+        k_t = jnp.min(c.block_min)                   # ties to the lowest id: first block, first lane
+        b = jnp.minimum(jnp.min(jnp.where(c.block_min == k_t, bids, nblk)), nblk - 1)
+        row = jax.lax.dynamic_slice(c.key, (b * _BLOCK,), (_BLOCK,))
+        t = jnp.minimum(b * _BLOCK + jnp.min(jnp.where(row == k_t, lids, _BLOCK)), p - 1).astype(jnp.int32)
         found = jnp.isfinite(k_t)
-        state = c.state.at[t].set(tr.INVADED)
+        tt = jnp.where(found, t, p)                  # p: every scatter below is dropped
         # t's neighbours get a meniscus through the throat they share with t
         n3 = nb[t]
-        ok3 = (n3 >= 0) & linked[t]
-        tgt = jnp.where(ok3, n3, p)                  # p: dropped
-        mask = c.mask.at[tgt].add(weights[back[t]], mode="drop")
-        open3 = ok3 & (state[jnp.clip(n3, 0, p - 1)] != tr.INVADED) & net.pore_mask[jnp.clip(n3, 0, p - 1)]
+        nc = jnp.clip(n3, 0, p - 1)
+        ok3 = found & (n3 >= 0) & linked[t]
+        mask = c.mask.at[jnp.where(ok3, n3, p)].add(weights[back[t]], mode="drop")
+        open3 = ok3 & (c.step[nc] < 0) & (nc != t) & net.pore_mask[nc]
         tgt = jnp.where(open3, n3, p)
-        state = state.at[tgt].set(jnp.int8(tr.FRONT), mode="drop")
-        key = c.key.at[t].set(inf)
-        key = key.at[tgt].set(table.kappa[jnp.clip(n3, 0, p - 1), mask[jnp.clip(n3, 0, p - 1)]], mode="drop")
+        state = c.state.at[tt].set(jnp.int8(tr.INVADED), mode="drop").at[tgt].set(jnp.int8(tr.FRONT), mode="drop")
+        key = c.key.at[tt].set(inf, mode="drop").at[tgt].set(table.kappa[nc, mask[nc]], mode="drop")
+        blocks = jnp.concatenate([b[None], nc // _BLOCK])     # rescanning any block is harmless
+        rows = key.reshape(nblk, _BLOCK)[blocks]
+        block_min = c.block_min.at[blocks].set(jnp.min(rows, axis=1))
         status = jnp.where(net.pore_outlet[t] & stop_at_breakthrough, BREAKTHROUGH, RUNNING)
         status = jnp.where((status == RUNNING) & (c.k + 1 >= p), MAX_STEPS, status)
-        upd = _Step(state=state, mask=mask, key=key, step=c.step.at[t].set(c.k),
-                    order=c.order.at[c.k].set(t), kappa=c.kappa.at[c.k].set(k_t),
-                    kind=c.kind.at[c.k].set(table.kind[t, c.mask[t]]), k=c.k + 1,
-                    status=status.astype(jnp.int32))
-        return jax.tree.map(lambda a, b: jnp.where(found, a, b), upd,
-                            c._replace(status=jnp.int32(NO_FRONT)))
+        status = jnp.where(found, status, NO_FRONT).astype(jnp.int32)
+        kk = jnp.where(found, c.k, p)
+        return _Step(state=state, mask=mask, key=key, block_min=block_min, step=c.step.at[tt].set(c.k, mode="drop"),
+                     order=c.order.at[kk].set(t, mode="drop"), kappa=c.kappa.at[kk].set(k_t, mode="drop"),
+                     kind=c.kind.at[kk].set(table.kind[t, c.mask[t]], mode="drop"),
+                     k=c.k + found.astype(jnp.int32), status=status)
 
     run = jax.lax.while_loop(lambda c: c.status == RUNNING, body, init)
 
     # Step 2: trapping decided once (trapping.trapped_on_invasion); the untrapped steps, in
     # order, are the invasion with trapping. Cap at max_invasions.
-    trapped = tr.trapped_on_invasion(run.step, net.throat_conns, p, throat_mask=net.throat_mask,
-                                     pore_mask=net.pore_mask)
+    m = tr.outlet_bottleneck(run.step, net.throat_conns, p, throat_mask=net.throat_mask,
+                             pore_mask=net.pore_mask)
+    oc = jnp.clip(run.order, 0, p - 1)
     done = jnp.arange(p) < run.k
-    keep = done & ~trapped[jnp.clip(run.order, 0, p - 1)]
+    keep = done & (m[oc] > run.step[oc])                                # not trapped when taken
     rank = jnp.cumsum(keep.astype(jnp.int32)) - 1                      # position in the kept sequence
     keep = keep & (rank < cap_k)
+    # the last step of the run with trapping, in steps of the run without
+    tau = jnp.where(jnp.any(keep), jnp.max(jnp.where(keep, jnp.arange(p), -1)), -1)
+    tau = jnp.where(jnp.sum(keep) < cap_k, run.k - 1, tau)
     slot = jnp.where(keep, rank, p)
     order = jnp.full(p, -1, jnp.int32).at[slot].set(run.order, mode="drop")
     kappa = jnp.full(p, jnp.nan, fdt).at[slot].set(run.kappa, mode="drop")
@@ -360,13 +379,15 @@ def invade(net: InvasionNetwork, theta_deg, *, events: str = "all", gamma=GAMMA,
     n_bt = jnp.where(jnp.any(is_out), jnp.argmax(is_out) + 1, -1).astype(jnp.int32)
     status = jnp.where(stop_at_breakthrough & (n_bt > 0), BREAKTHROUGH,
                        jnp.where(n_inv >= cap_k, MAX_STEPS, NO_FRONT)).astype(jnp.int32)
-    # final states: invaded = the kept pores; trapped = the rest cut off from the outlet;
-    # front = untrapped neighbours of the invaded pores (and the inlet pores)
+    # final states: invaded = the kept pores; trapped = the others cut off from the outlet
+    # after step tau (M ≤ tau); front = the untrapped neighbours of invaded pores, and the
+    # untrapped inlet pores
     invaded = jnp.zeros(p, bool).at[jnp.where(keep, run.order, p)].set(True, mode="drop")
-    state = jnp.where(invaded, tr.INVADED, tr.DEFENDING).astype(jnp.int8)
-    state = tr.mark_trapped(state, net.throat_conns, p, throat_mask=net.throat_mask, pore_mask=net.pore_mask)
+    trapped = net.pore_mask & ~invaded & (m <= tau)
     near = jnp.any(invaded[jnp.clip(nb, 0, p - 1)] & (nb >= 0), axis=1) | net.pore_inlet
-    state = jnp.where((state == tr.DEFENDING) & near & net.pore_mask, jnp.int8(tr.FRONT), state)
+    state = jnp.where(invaded, tr.INVADED,
+                      jnp.where(trapped, tr.TRAPPED,
+                                jnp.where(near & net.pore_mask, tr.FRONT, tr.DEFENDING))).astype(jnp.int8)
     return Invasion(order=order, kappa=kappa, entry_pressure=pe, applied_pressure=applied, kind=kind,
                     avalanche=avalanche, state=state, n_invaded=n_inv, n_breakthrough=n_bt,
                     n_trapped=jnp.sum(state == tr.TRAPPED).astype(jnp.int32), status=status)

@@ -219,13 +219,23 @@ def trapped_on_invasion(invasion_step, conns, n_pores: int, *, throat_mask=None,
       (P,) bool, pore k was trapped when (or before) the invasion without trapping took it;
       for pores never invaded: trapped at the end.
     """
+    step = jnp.asarray(invasion_step, jnp.int32)
+    m = outlet_bottleneck(step, conns, n_pores, throat_mask=throat_mask, pore_mask=pore_mask, max_sweeps=max_sweeps)
+    ok = jnp.ones(step.shape, bool) if pore_mask is None else jnp.asarray(pore_mask, bool)
+    return ok & jnp.where(step < 0, m < n_pores, m <= step)
+
+
+def outlet_bottleneck(invasion_step, conns, n_pores: int, *, throat_mask=None, pore_mask=None, max_sweeps=None):
+    """(P,) int32 M_k = max over the neighbours w of pore k of the bottleneck V(w) of Eq. (1)
+    of :func:`trapped_on_invasion` (the outlet counts as int32 max, −1: no path; −1 on masked
+    pores). At the moment after step τ of the invasion without trapping, a pore not yet
+    invaded is cut off from the outlet iff M_k ≤ τ. Arguments as in :func:`trapped_on_invasion`."""
     conns = jnp.asarray(conns)
     p = int(n_pores)
     n = p + 2
     cap = n if max_sweeps is None else int(max_sweeps)
     step = jnp.asarray(invasion_step, jnp.int32)
-    never = step < 0
-    step = jnp.where(never, p, step)
+    step = jnp.where(step < 0, p, step)
     big = jnp.int32(jnp.iinfo(jnp.int32).max)
     a, b = conns[:, 0], conns[:, 1]
     node_ok = jnp.ones(p, bool) if pore_mask is None else jnp.asarray(pore_mask, bool)
@@ -253,5 +263,4 @@ def trapped_on_invasion(invasion_step, conns, n_pores: int, *, throat_mask=None,
 
     out = jax.lax.while_loop(lambda c: c.changed & (c.sweeps < cap), body,
                              _Bottleneck(v0, jnp.bool_(True), jnp.int32(0)))
-    m = best_neighbour(out.value)[:p]
-    return node_ok[:p] & jnp.where(never, m < step, m <= step)
+    return jnp.where(node_ok[:p], best_neighbour(out.value)[:p], -1)

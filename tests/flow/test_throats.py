@@ -80,15 +80,21 @@ def test_touching_threshold_follows_the_slot_law_at_every_angle(dense):
 def test_floor_aperture_beyond_the_gap_against_quadrature():
     # Eq. (2b): spheres of radius R > h/2 cut by the plates, the slot-flow sum
     # (1/h³) ∫_{−h/2}^{h/2} (2R − 2√(R² − z²))³ dz by quadrature (1e-10: both exact);
-    # the two branches meet at 2R = h (value within 1e-9 across ±1 nm); above R = 0.40 h the
-    # aperture falls strictly with R, so pairs of different sizes get different thresholds
-    # (before, every pair with R̄ ≥ h/2 got 18.07 µm).
+    # the two branches meet at 2R = h with the same value (±1 pm apart: 1e-6 relative, the
+    # slope −1.56 times 2 pm is 2e-7 of the value) and the same slope (one-sided differences
+    # over 10 nm, 1e-3: their curvature error); above R = 0.40 h the aperture falls strictly
+    # with R, so pairs of different sizes get different thresholds (before, every pair with
+    # R̄ ≥ h/2 got 18.07 µm).
     h = 330e-6
     for r in (166e-6, 175e-6, 187.5e-6, 250e-6):
         num = quad(lambda z: (2 * r - 2 * math.sqrt(r * r - z * z)) ** 3, -h / 2, h / 2, epsabs=0, epsrel=1e-13)[0]
         assert float(bead_floor_aperture(r, h)) == pytest.approx(num / h**3, rel=1e-10)
-    lo, hi = float(bead_floor_aperture(h / 2 - 1e-9, h)), float(bead_floor_aperture(h / 2 + 1e-9, h))
+    w = lambda r: float(bead_floor_aperture(r, h))  # noqa: E731
+    lo, hi = w(h / 2 - 1e-12), w(h / 2 + 1e-12)
     assert hi == pytest.approx(lo, rel=1e-6) and lo == pytest.approx(18.07e-6, rel=1e-3)
+    d = 1e-8
+    slope_lo, slope_hi = (w(h / 2) - w(h / 2 - d)) / d, (w(h / 2 + d) - w(h / 2)) / d
+    assert slope_hi == pytest.approx(slope_lo, rel=1e-3) and slope_lo == pytest.approx(2 * (3 - 2 * (15 * math.pi / 8 - 4)), rel=1e-3)
     r = np.linspace(0.41 * h, 0.6 * h, 200)
     w = np.asarray(bead_floor_aperture(r, h))
     assert np.all(np.diff(w) < 0) and np.all(w > 0)
@@ -97,8 +103,9 @@ def test_floor_aperture_beyond_the_gap_against_quadrature():
 def test_public_array_equals_pore_slots_and_burst_table(dense):
     # The (T,) array (host side, from the topology) and the (P, 3) per-pore values
     # (jit side, from the InvasionNetwork) are the same law on the same throats; the burst
-    # table's one-meniscus entries of non-inlet pores are exactly κ_t of that throat (the
-    # inlet's 1/R_in is only in the table: inlet pores differ there when 1/R_in is lower).
+    # table's one-meniscus entries of non-inlet pores are κ_t of that throat (4 ulp: two
+    # compilations of the same arithmetic, 1 ulp seen; the inlet's 1/R_in is only in the
+    # table: inlet pores differ there when 1/R_in is lower).
     spec, topo, geom, pk, net = dense
     theta, gamma, h = 46.0, qs.GAMMA, spec.gap
     pe_t = rigid_network.throat_entry_pressure(topo, geom, pk.positions, pk.radii, spec, theta)
@@ -118,9 +125,10 @@ def test_public_array_equals_pore_slots_and_burst_table(dense):
     ok = np.asarray(net.pore_mask) & ~np.asarray(net.pore_inlet)
     for m in range(3):
         sel = ok & (nb[:, m] >= 0)
-        np.testing.assert_array_equal(tab[sel, 1 << m], k3[sel, m])
+        np.testing.assert_allclose(tab[sel, 1 << m], k3[sel, m], rtol=4 * np.finfo(float).eps, atol=0)
     inl = np.asarray(net.pore_inlet) & np.asarray(net.pore_mask)
-    np.testing.assert_array_equal(tab[inl, 1], np.minimum(k3[inl, 0], 1.0 / spec.inner_radius))
+    np.testing.assert_allclose(tab[inl, 1], np.minimum(k3[inl, 0], 1.0 / spec.inner_radius),
+                               rtol=4 * np.finfo(float).eps, atol=0)
 
 
 def test_nearly_touching_throat_is_never_harder_than_the_slot():
