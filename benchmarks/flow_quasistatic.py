@@ -103,9 +103,9 @@ def run_ip(args):
            "n_pores": int(np.asarray(topo.pore_mask).sum()), "theta_deg": theta, "events": "burst",
            "openpnm_version": op.__version__}
 
-    # jwet: first call (compile + run), then best of reps (other θ bits: no cache of results)
+    # jwet: first call (compile + run), then best of reps
     t0 = time.perf_counter()
-    inv = qs.invade(net, theta, events="burst")
+    inv = qs.invade(net, theta, events="burst", gamma=gamma)   # the same call signature as below
     inv.n_invaded.block_until_ready()
     first = time.perf_counter() - t0
     jw = []

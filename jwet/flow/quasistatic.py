@@ -327,7 +327,7 @@ def invade(net: InvasionNetwork, theta_deg, *, events: str = "all", gamma=GAMMA,
         row = jax.lax.dynamic_slice(c.key, (b * _BLOCK,), (_BLOCK,))
         t = jnp.minimum(b * _BLOCK + jnp.min(jnp.where(row == k_t, lids, _BLOCK)), p - 1).astype(jnp.int32)
         found = jnp.isfinite(k_t)
-        tt = jnp.where(found, t, p)                  # p: every scatter below is dropped
+        tt = jnp.where(found, t, p)                  # p: the scatters on (P,) arrays are dropped
         # t's neighbours get a meniscus through the throat they share with t
         n3 = nb[t]
         nc = jnp.clip(n3, 0, p - 1)
@@ -336,7 +336,9 @@ def invade(net: InvasionNetwork, theta_deg, *, events: str = "all", gamma=GAMMA,
         open3 = ok3 & (c.step[nc] < 0) & (nc != t) & net.pore_mask[nc]
         tgt = jnp.where(open3, n3, p)
         state = c.state.at[tt].set(jnp.int8(tr.INVADED), mode="drop").at[tgt].set(jnp.int8(tr.FRONT), mode="drop")
-        key = c.key.at[tt].set(inf, mode="drop").at[tgt].set(table.kappa[nc, mask[nc]], mode="drop")
+        out_k = nblk * _BLOCK                        # past the padded key array: dropped
+        key = c.key.at[jnp.where(found, t, out_k)].set(inf, mode="drop")
+        key = key.at[jnp.where(open3, n3, out_k)].set(table.kappa[nc, mask[nc]], mode="drop")
         blocks = jnp.concatenate([b[None], nc // _BLOCK])     # rescanning any block is harmless
         rows = key.reshape(nblk, _BLOCK)[blocks]
         block_min = c.block_min.at[blocks].set(jnp.min(rows, axis=1))

@@ -7,6 +7,8 @@
 * vmap over θ equals the sequential runs; the threshold table equals pore_threshold.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -96,6 +98,16 @@ def network_thresholds(spec, topology, geometry, positions, radii, theta_deg):
     return a, b, kappa, inlet, outlet
 
 
+@pytest.fixture(scope="module")
+def sealed_events(padded):
+    """The same runs with the contacts sealed (floor_width = 0: touching throats κ = +inf, no
+    cap): the Cieplak–Robbins arc events alone, as in their model of disks in a plane."""
+    thetas = jnp.array([140.0, 120.0, 90.0, 60.0, 46.0])
+    run = jax.jit(jax.vmap(lambda net, t: qs.invade(net, t, events="all"), in_axes=(None, 0)))
+    return thetas, {phi: run(dataclasses.replace(net, floor_width=jnp.zeros_like(net.floor_width)), thetas)
+                    for phi, net in padded.items()}
+
+
 def pick(inv, i):
     return jax.tree.map(lambda a: a[i], inv)
 
@@ -131,34 +143,51 @@ def test_burst_only_equals_invasion_percolation(cases, phi, theta):
     assert int(inv.n_breakthrough) == n == ref["n_breakthrough"]
 
 
-def test_drainage_more_ramified_than_imbibition(padded, all_events):
-    # Ramification of the invaded cluster at breakthrough, measured two ways on the loose
-    # pack (φ0 = 0.68, whose open throats percolate): the isoperimetric ratio
-    # C = (throats between invaded and non-invaded pores) / √(invaded pores), scale-free
-    # (bounded for a compact 2D cluster, growing for a fractal one), and the number of
-    # pores invaded at breakthrough (a compact front fills more before it reaches the rim).
-    # Required: C(140°) > 1.15 C(46°) and more pores at 46°. On the dense pack (0.84) the
-    # open throats do not percolate, breakthrough at every θ waits for a touching-grain
-    # throat (κ = 2/w_floor ≈ 57 000 1/m) and the patterns are not distinguished: printed, not asserted.
-    _, runs = all_events
+def test_drainage_more_ramified_than_imbibition(padded, all_events, sealed_events):
+    # Cieplak–Robbins with the contacts sealed (their disks in a plane). Ramification of the
+    # invaded cluster at breakthrough, measured two ways on the loose pack (φ0 = 0.68, whose
+    # open throats percolate): the isoperimetric ratio C = (throats between invaded and
+    # non-invaded pores) / √(invaded pores), scale-free (bounded for a compact 2D cluster,
+    # growing for a fractal one), and the number of pores invaded at breakthrough (a compact
+    # front fills more before it reaches the rim). Required: C(140°) > 1.15 C(46°) and more
+    # pores at 46° (measured C 6.44 vs 3.61, 73 vs 162 pores). With the floor law
+    # (docs/model.md §R4.4) the contacts imbibe spontaneously (κ_floor < 0 below 90°) and the
+    # quasi-static imbibition runs along them (loose pack: 24 pores, C 4.9 at 46° against 66
+    # and 6.2 at 140°): printed, not asserted. On the dense pack (0.84) the open throats do not
+    # percolate: sealed, no run reaches the rim (NO_FRONT); with the floor law breakthrough
+    # goes through the contacts at every θ.
+    for label, (_, runs) in (("sealed", sealed_events), ("floor law", all_events)):
+        c, n = {}, {}
+        for phi, inv in runs.items():
+            for i in (0, 4):
+                one = pick(inv, i)
+                n[phi, i] = int(one.n_invaded)
+                c[phi, i] = perimeter(padded[phi], one.state) / np.sqrt(max(n[phi, i], 1))
+        print(label, "ramification (phi, theta index): C =", c, "n =", n,
+              "status:", {phi: np.asarray(inv.status).tolist() for phi, inv in runs.items()})
+    _, runs = sealed_events
     c, n = {}, {}
-    for phi, inv in runs.items():
-        for i in (0, 4):
-            one = pick(inv, i)
-            assert int(one.status) == qs.BREAKTHROUGH
-            n[phi, i] = int(one.n_invaded)
-            c[phi, i] = perimeter(padded[phi], one.state) / np.sqrt(n[phi, i])
-    trapped = {phi: int(inv.n_trapped[0]) for phi, inv in runs.items()}
-    print("ramification (phi, theta index): C =", c, "n =", n, "trapped at 140:", trapped)
-    assert c[0.68, 0] > 1.15 * c[0.68, 4], c
-    assert n[0.68, 4] > n[0.68, 0], n
+    for i in (0, 4):
+        one = pick(runs[0.68], i)
+        assert int(one.status) == qs.BREAKTHROUGH
+        n[i] = int(one.n_invaded)
+        c[i] = perimeter(padded[0.68], one.state) / np.sqrt(n[i])
+    assert c[0] > 1.15 * c[4], c
+    assert n[4] > n[0], n
+    assert np.all(np.asarray(runs[0.84].status) == qs.NO_FRONT)
+    assert np.all(np.asarray(all_events[1][0.84].status) == qs.BREAKTHROUGH)
 
 
-def test_applied_pressure_and_kinds(all_events):
+def test_applied_pressure_and_kinds(all_events, sealed_events):
     # P_app at breakthrough is positive in drainage and decreases strictly with θ (the
-    # battery −2γcosθ/h alone falls by 2.66 γ/d from 140° to 46°); P_app is the running
-    # maximum of the entry pressures (exactly); avalanches start only where the pressure rises.
-    # Bursts dominate at 140°, touches and overlaps outnumber bursts at 46° (Cieplak–Robbins).
+    # battery −2γcosθ/h alone falls by 2.66 γ/d from 140° to 46°; the floor law falls with
+    # −cosθ too); P_app is the running maximum of the entry pressures (exactly); avalanches
+    # start only where the pressure rises. Bursts dominate at 140°. With the floor law the
+    # contacts imbibe spontaneously: at 46° more than 90 % of the invasions enter at P_e < 0
+    # (measured 100 % on both packs) and the applied pressure at breakthrough is negative
+    # (measured −0.66 γ/d, the inlet: the port's 1/R_in). With sealed contacts (the
+    # Cieplak–Robbins disks) touches and overlaps outnumber bursts at 46° on the loose pack
+    # (measured 154 vs 1).
     thetas, runs = all_events
     for phi, inv in runs.items():
         pb = []
@@ -172,12 +201,17 @@ def test_applied_pressure_and_kinds(all_events):
             rises = np.r_[True, pe[1:] >= pa[:-1]]
             np.testing.assert_array_equal(av, np.cumsum(rises) - 1)
             pb.append(pa[-1])
+        print(phi, "P_app at breakthrough / (γ/d):", np.array(pb) / GAMMA_D)
         assert pb[0] > 0
         assert np.all(np.diff(pb) < 0), (phi, np.array(pb) / GAMMA_D)
-        k140 = np.asarray(inv.kind[0, : int(inv.n_invaded[0])])
-        k46 = np.asarray(inv.kind[4, : int(inv.n_invaded[4])])
-        assert np.mean(k140 == cap.BURST) > 0.5
-        assert np.sum((k46 == cap.TOUCH) | (k46 == cap.OVERLAP)) > np.sum(k46 == cap.BURST)
+        assert pb[-1] < 0
+        pe46 = np.asarray(inv.entry_pressure[4, : int(inv.n_invaded[4])])
+        assert np.mean(pe46 < 0) > 0.9
+    k140 = np.asarray(runs[0.68].kind[0, : int(runs[0.68].n_invaded[0])])
+    assert np.mean(k140 == cap.BURST) > 0.5
+    s46 = sealed_events[1][0.68]
+    k46 = np.asarray(s46.kind[4, : int(s46.n_invaded[4])])
+    assert np.sum((k46 == cap.TOUCH) | (k46 == cap.OVERLAP)) > np.sum(k46 == cap.BURST)
 
 
 @pytest.mark.parametrize("phi", [0.68, 0.84])
