@@ -81,8 +81,10 @@ def test_floor_aperture_beyond_the_gap_against_quadrature():
     # Eq. (2b): spheres of radius R > h/2 cut by the plates, the slot-flow sum
     # (1/h³) ∫_{−h/2}^{h/2} (2R − 2√(R² − z²))³ dz by quadrature (1e-10: both exact);
     # the two branches meet at 2R = h with the same value (±1 pm apart: 1e-6 relative, the
-    # slope −1.56 times 2 pm is 2e-7 of the value) and the same slope (one-sided differences
-    # over 10 nm, 1e-3: their curvature error); above R = 0.40 h the aperture falls strictly
+    # slope −1.56 times 2 pm is 2e-7 of the value) and the same slope, 2(3 − 2(15π/8 − 4)),
+    # by one-sided differences over 1 pm (2e-3: the (2b) side's curvature has a square-root
+    # singularity at 2R = h, F'(a) = 2(1 − √(1 − a²))³, so its difference converges like √d:
+    # 3e-4 at 1 pm, 3 % at 10 nm); above R = 0.40 h the aperture falls strictly
     # with R, so pairs of different sizes get different thresholds (before, every pair with
     # R̄ ≥ h/2 got 18.07 µm).
     h = 330e-6
@@ -92,9 +94,10 @@ def test_floor_aperture_beyond_the_gap_against_quadrature():
     w = lambda r: float(bead_floor_aperture(r, h))  # noqa: E731
     lo, hi = w(h / 2 - 1e-12), w(h / 2 + 1e-12)
     assert hi == pytest.approx(lo, rel=1e-6) and lo == pytest.approx(18.07e-6, rel=1e-3)
-    d = 1e-8
+    d = 1e-12
+    slope = 2 * (3 - 2 * (15 * math.pi / 8 - 4))
     slope_lo, slope_hi = (w(h / 2) - w(h / 2 - d)) / d, (w(h / 2 + d) - w(h / 2)) / d
-    assert slope_hi == pytest.approx(slope_lo, rel=1e-3) and slope_lo == pytest.approx(2 * (3 - 2 * (15 * math.pi / 8 - 4)), rel=1e-3)
+    assert slope_lo == pytest.approx(slope, rel=2e-3) and slope_hi == pytest.approx(slope, rel=2e-3)
     r = np.linspace(0.41 * h, 0.6 * h, 200)
     w = np.asarray(bead_floor_aperture(r, h))
     assert np.all(np.diff(w) < 0) and np.all(w > 0)
