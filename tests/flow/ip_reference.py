@@ -12,9 +12,16 @@ invasion, and burst curvatures found by bisection of the arc-existence condition
 κ_burst its first positive root (+inf when G stays positive: touching grains in drainage).
 
 It mirrors the *choices* of jwet.flow.quasistatic (so that the orders can be compared):
-inlet pores enter at κ_in = 1/R_in; pore–pore throats between touching grains (w ≤ 0) at
-κ = 2/w_floor, and open ones between grains at min(κ_burst, 2/w_floor), w_floor the bead floor aperture 8R̄³[h − (15π/8 − 4)R̄]/h³ of the pair's mean
-radius R̄, clipped to h/2 (docs/network.md, “Conductance”); ties go to the lowest pore id.
+inlet pores enter at κ_in = 1/R_in; a pore–pore throat between two grains whose in-plane gap
+w is below its floor aperture w_floor (touching grains, w ≤ 0, included) is the slot of width
+w_floor between the plates, and a meniscus meeting its walls at θ has the Young–Laplace
+curvature κ_floor = −2 cos θ / w_floor (docs/model.md §R4.4): touching throats enter at
+κ_floor, open ones narrower than the floor at min(κ_burst, κ_floor). w_floor is the slot-flow
+width of the pair's mean radius R̄, found here by quadrature of its definition,
+(1/h³) ∫ width(z)³ dz over the gap, width(z) = 2R̄ in the layers above and below a bead that
+fits the gap (|z| ≥ R̄) and the lens 2R̄ − 2√(R̄² − z²) between the two beads elsewhere (beads
+larger than the gap, 2R̄ > h, are lens over the whole gap) — not the closed forms (2)/(2b) of
+jwet.network.conductance. Ties go to the lowest pore id.
 """
 
 from __future__ import annotations
@@ -50,12 +57,25 @@ def burst_bisection(d, r_i, r_j, theta_deg, iters=200):
 
 
 def floor_aperture(r, h):
-    """Bead floor aperture 8R³[h − (15π/8 − 4)R]/h³ [m] (written out again, docs/network.md)."""
-    return 8.0 * r**3 * (h - (15.0 * np.pi / 8.0 - 4.0) * r) / h**3
+    """Slot-flow width [m] of the opening round two touching beads of radius r between plates
+    a gap h apart, (1/h³) ∫_{−h/2}^{h/2} width(z)³ dz by quadrature (module docstring)."""
+    from scipy.integrate import quad
+
+    def w3(z):
+        return (2 * r - 2 * np.sqrt(max(r * r - z * z, 0.0))) ** 3 if abs(z) < r else (2 * r) ** 3
+
+    return quad(w3, -h / 2, h / 2, points=[-r, r] if r < h / 2 else None, epsabs=0, epsrel=1e-12,
+                limit=200)[0] / h**3
+
+
+def floor_curvature(w_floor, theta_deg):
+    """κ_floor = −2 cos θ / w_floor [1/m]: Young–Laplace in a slot of width w_floor."""
+    return -2.0 * np.cos(np.deg2rad(theta_deg)) / w_floor
 
 
 def network_thresholds(spec, topology, geometry, positions, radii, theta_deg):
-    """Pore–pore throats (a, b) with their burst thresholds κ, and the boundary pores."""
+    """Pore–pore throats (a, b), their thresholds κ (burst, or the floor law of the module
+    docstring) and the boundary pores."""
     from jwet.network.spec import ghost_positions
 
     pos = np.vstack([np.asarray(positions), ghost_positions(spec)])
@@ -63,16 +83,18 @@ def network_thresholds(spec, topology, geometry, positions, radii, theta_deg):
     conns = np.asarray(topology.throat_conns)
     tv = np.asarray(topology.throat_vertices)
     mask = np.asarray(topology.throat_mask)
-    p = spec.max_pores
+    p, h = spec.max_pores, float(spec.gap)
     pp = mask & (conns[:, 0] < p) & (conns[:, 1] < p)
     a, b = conns[pp, 0], conns[pp, 1]
     u, v = tv[pp, 0], tv[pp, 1]
     d = np.linalg.norm(pos[u] - pos[v], axis=1)
     kappa = burst_bisection(d, rad[u], rad[v], theta_deg)
-    touching = (u < spec.n_grains) & (v < spec.n_grains) & (np.asarray(geometry.throat_width)[pp] <= 0)
     grains = (u < spec.n_grains) & (v < spec.n_grains)
-    floor = 2.0 / floor_aperture(np.minimum(0.5 * (rad[u] + rad[v]), 0.5 * spec.gap), spec.gap)
-    kappa = np.where(touching, floor, np.where(grains, np.minimum(kappa, floor), kappa))
+    width = np.asarray(geometry.throat_width)[pp]
+    wf = np.array([floor_aperture(0.5 * (rad[x] + rad[y]), h) if g else 0.0 for x, y, g in zip(u, v, grains)])
+    floor = grains & (width < wf)
+    kf = floor_curvature(np.where(floor, wf, 1.0), theta_deg)
+    kappa = np.where(floor & (width <= 0), kf, np.where(floor, np.minimum(kappa, kf), kappa))
     inlet = np.flatnonzero(np.asarray(topology.pore_inlet) & np.asarray(topology.pore_mask))
     outlet = np.asarray(topology.pore_outlet) & np.asarray(topology.pore_mask)
     return a, b, kappa, inlet, outlet

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from ip_reference import burst_bisection, invasion_percolation
+from ip_reference import invasion_percolation, network_thresholds
 
 from jwet.coupling import rigid_network
 from jwet.flow import capillary as cap
@@ -54,48 +54,6 @@ def all_events(padded):
     thetas = jnp.array([140.0, 120.0, 90.0, 60.0, 46.0])
     run = jax.jit(jax.vmap(lambda net, t: qs.invade(net, t, events="all"), in_axes=(None, 0)))
     return thetas, {phi: run(net, thetas) for phi, net in padded.items()}
-
-
-def network_thresholds(spec, topology, geometry, positions, radii, theta_deg):
-    """Pore–pore throats (a, b), their thresholds κ and the boundary pores, for the reference.
-
-    Written out apart from jwet.flow: burst curvatures by bisection (ip_reference), and the
-    floor law of docs/model.md §R4.4 — a throat between grains whose in-plane gap w is below
-    its floor aperture w_floor (touching included) gets κ = −2 cos θ / w_floor (touching) or
-    min(κ_burst, −2 cos θ / w_floor) (open), w_floor the slot-flow width of the pair's mean
-    radius R̄ by quadrature, (1/h³) ∫ width(z)³ dz over the gap (width 2R̄ in the layers above
-    and below a bead that fits the gap, the lens 2R̄ − 2√(R̄² − z²) elsewhere).
-    """
-    from scipy.integrate import quad
-
-    from jwet.network.spec import ghost_positions
-
-    pos = np.vstack([np.asarray(positions), ghost_positions(spec)])
-    rad = np.concatenate([np.asarray(radii), np.zeros(spec.n_rim + 1)])
-    conns = np.asarray(topology.throat_conns)
-    tv = np.asarray(topology.throat_vertices)
-    mask = np.asarray(topology.throat_mask)
-    p, h = spec.max_pores, spec.gap
-    pp = mask & (conns[:, 0] < p) & (conns[:, 1] < p)
-    a, b = conns[pp, 0], conns[pp, 1]
-    u, v = tv[pp, 0], tv[pp, 1]
-    d = np.linalg.norm(pos[u] - pos[v], axis=1)
-    kappa = burst_bisection(d, rad[u], rad[v], theta_deg)
-    grains = (u < spec.n_grains) & (v < spec.n_grains)
-    width = np.asarray(geometry.throat_width)[pp]
-
-    def w_floor(r):
-        lens = lambda z: (2 * r - 2 * np.sqrt(max(r * r - z * z, 0.0))) ** 3 if abs(z) < r else (2 * r) ** 3  # noqa: E731
-        return quad(lens, -h / 2, h / 2, points=[-r, r] if r < h / 2 else None, epsabs=0, epsrel=1e-12,
-                    limit=200)[0] / h**3
-
-    wf = np.array([w_floor(0.5 * (rad[x] + rad[y])) if g else 0.0 for x, y, g in zip(u, v, grains)])
-    floor = grains & (width < wf)
-    kf = -2.0 * np.cos(np.deg2rad(theta_deg)) / np.where(floor, wf, 1.0)
-    kappa = np.where(floor & (width <= 0), kf, np.where(floor, np.minimum(kappa, kf), kappa))
-    inlet = np.flatnonzero(np.asarray(topology.pore_inlet) & np.asarray(topology.pore_mask))
-    outlet = np.asarray(topology.pore_outlet) & np.asarray(topology.pore_mask)
-    return a, b, kappa, inlet, outlet
 
 
 @pytest.fixture(scope="module")
