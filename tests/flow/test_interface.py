@@ -5,7 +5,8 @@ Checked, measured on the tiny scene (R_out 2.5 mm, 413 pores at φ0 = 0.68):
 * fluid volume is conserved to round-off over whole runs and at every step;
 * burst-only at Ca* → 0 reproduces invasion percolation with trapping (ip_reference.py):
   pore for pore, except the order *inside the tie group of the inlet pores*;
-* drainage (140°) vs imbibition (46°): more pores invaded and more compact in imbibition;
+* drainage (140°) vs imbibition (46°): more pores invaded and more compact in imbibition —
+  a strict xfail since the touching-throat slot law (issue 16 item 4, numbers in the test);
 * stick-slip at low Ca*, a smooth pressure at high Ca*; P_inj falls with θ;
 * vmap over θ equals the sequential runs (drainage; imbibition: a known divergence);
 * implicit capacitors are stable where explicit ones oscillate;
@@ -141,16 +142,39 @@ def compactness(net, invaded, r_in):
     return (area.sum() + np.pi * r_in**2) / (np.pi * r_max**2)
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 16 item 4: with the slot law of touching throats (kappa_floor = -2cos(theta)/w_floor, "
+    "docs/model.md R4.4) imbibition at 46 deg enters through the contacts and is LESS compact than "
+    "drainage on this cell: 31 vs 49 pores, compactness 0.059 vs 0.094 (Ca* 0.5, tiny 0.68); the "
+    "contrast of the old test came from the theta-independent 2/w_floor law (see the docstring)"))
 def test_drainage_vs_imbibition(nets, ca05):
-    """Imbibition (46°) invades more pores and more compactly than drainage (140°).
+    """Imbibition (46°) invades more pores and more compactly than drainage (140°) — the
+    low-Ca contrast of the literature (Cieplak & Robbins 1990; Zhao et al. 2016 at 46°), NOT
+    reproduced by the model as shipped: a strict xfail that records it (an XPASS fails).
 
-    Measured at Ca* 0.5 on tiny 0.68 at breakthrough: 86 vs 47 pores invaded; compactness
-    (own formula = patterns.front_roughness) 0.105 vs 0.092; trapped pores 0 at both
-    (3 at 90°): the tiny cell is 8 d across and breakthrough comes before any cluster is
-    cut off, so trapping is asserted as drainage ≥ imbibition only. The box-counting
-    dimension of jwet.analysis.patterns cannot be fitted on this cell (1–2 box sizes in its
-    default range): not used. Margins: pores ×1.4 (measured ×1.83), compactness ×1.05
-    (measured ×1.14).
+    Measured at Ca* 0.5 on tiny 0.68 at breakthrough, compactness by the formula below
+    (= patterns.front_roughness), trapped pores in brackets:
+
+    ==========================================  ===================  ===================
+    touching-throat law                         140°                 46°
+    ==========================================  ===================  ===================
+    slot law −2cosθ/w_floor (the model)          49 pores, 0.094 (0)  31 pores, 0.059 (0)
+    old law 2/w_floor at every θ (before)        47 pores, 0.092 (0)  86 pores, 0.105 (0)
+    contacts sealed (floor_width = 0)            73 pores, 0.112 (3)  86 pores, 0.105 (0)
+    ==========================================  ===================  ===================
+
+    (old law by monkeypatching jwet.flow.throats.floor_curvature on this code; 46° with the
+    old law equals the sealed run: 2/w_floor ≈ 57 000 1/m is never the easiest threshold
+    there.) So the old test's margins (pores ×1.83, compactness ×1.14) came from treating the
+    contacts differently in the two runs — passable in drainage, closed in imbibition. Treated
+    alike, the contrast is gone: sealed, drainage is the more compact (0.112 vs 0.105, pores
+    ×1.18); with the slot law (negative in imbibition: P_e* ≈ −13 for the paper's pair) the
+    wetting fluid runs along the contacts (35 of its 44 threshold events are floor entries,
+    test_event_log) and the pattern thins. The tiny cell is 8 d across, breakthrough comes
+    early; whether the contrast returns on larger cells or at lower Ca is not measured here.
+    Asserted (the original test, unchanged): pores ×1.4, compactness ×1.05, trapping
+    drainage ≥ imbibition. The box-counting dimension of jwet.analysis.patterns cannot be
+    fitted on this cell (1–2 box sizes in its default range): not used.
     """
     net, (spec, _, _), pk = nets[0.68]
     r_in = float(spec.inner_radius)
@@ -418,16 +442,45 @@ def test_zero_outlet_transmissivity_is_singular(nets):
 # 9. events
 
 
-def test_event_log(ca05):
-    """Event log at Ca* 0.5 (140° vs 46°).
+def floor_entries(net, pores, theta):
+    """(n,) bool: the pore's easiest throat is a floor slot, κ_floor = −2 cos θ / w_floor
+    (docs/model.md §R4.4) below every open arc's burst curvature. The event log labels a floor
+    entry "burst" (the table's kind of the slot law); this tells the two apart, written out
+    here from the geometry (a heuristic over all three throats of the pore, not only its
+    meniscus throats: exact where one kind dominates, as at 46° and 140° below)."""
+    inv = net.invasion
+    i, j = np.array([1, 2, 0]), np.array([2, 0, 1])
+    cen, rad = np.asarray(inv.centres)[pores], np.asarray(inv.radii)[pores]
+    dist = np.linalg.norm(cen[:, j] - cen[:, i], axis=-1)
+    wf, closed = np.asarray(inv.floor_width)[pores], np.asarray(inv.closed)[pores]
+    has = np.asarray(inv.neighbors)[pores] >= 0
+    floor = has & (wf > 0) & (closed | (dist - rad[:, i] - rad[:, j] < wf))
+    kf = np.where(floor, -2.0 * np.cos(np.deg2rad(theta)) / np.where(floor, wf, 1.0), np.inf)
+    kb = np.where(has & ~closed, np.asarray(cap.burst_curvature(dist, rad[:, i], rad[:, j], theta)), np.inf)
+    return kf.min(axis=1) < kb.min(axis=1)
 
-    Measured kinds at 140°: burst 25, touch 13, inlet 9, filled 47, pinned 1; at 46°: burst 1,
-    touch 54, overlap 26, inlet 5, filled 86, pinned 91. Asserted: bursts present in
-    drainage; the touch+overlap share of the threshold events larger at 46° (0.34 vs 0.99);
+
+def test_event_log(nets, ca05):
+    """Event log at Ca* 0.5 (140° vs 46°): kinds by θ, and its consistency.
+
+    Measured kinds at 140°: burst 28, touch 13, inlet 9, filled 49, pinned 3; at 90°: burst
+    64, touch 8, overlap 2; at 46°: burst 35, touch 5, overlap 4, inlet 2, filled 31, pinned 29.
+    Model change (issue 16 item 4, docs/model.md §R4.4): the touching-grain throats follow the
+    slot law κ_floor = −2 cos θ / w_floor; at 46° it is negative (P_e* ≈ −13 for the paper's
+    pair), so imbibition enters most pores through the slots above and below a contact, which
+    the log labels "burst": 35 of the 35 bursts at 46° are such floor entries (1 of 28 at
+    140°). Before (2/w_floor at every θ, measured on this code by monkeypatching the law) the
+    kinds at 46° were burst 1, touch 54, overlap 26 (touch+overlap share 0.99 against 0.34 at
+    140°). Asserted: bursts are most threshold events in drainage; at 46° the floor entries
+    are most of them (35/44 measured, asserted > 1/2) and at 140° few (1/41, asserted < 0.2);
+    among the arc events (the Cieplak–Robbins bursts, touches and overlaps, floor entries
+    left out) the cooperative touch+overlap share is larger at 46° by > 0.3 (measured 9/9 =
+    1.0 vs 13/40 = 0.33: the paper's "cooperative pore-filling events" of imbibition);
     every invaded pore has exactly one FILLED event and nothing else does; event and step
     times non-decreasing; P_inj finite.
     """
-    share = {}
+    net = nets[0.68][0]
+    share, floor_share = {}, {}
     for theta in (140.0, 90.0, 46.0):
         res = ca05[theta]
         k = res.event_kind
@@ -440,9 +493,15 @@ def test_event_log(ca05):
         assert np.all(np.diff(res.event_time) >= 0) and np.all(np.diff(res.time) > 0)
         assert np.all(np.isfinite(res.inlet_pressure)) and np.all(np.isfinite(res.event_pressure))
         thr = np.isin(k, [cap.BURST, cap.TOUCH, cap.OVERLAP])
-        share[theta] = np.sum(np.isin(k, [cap.TOUCH, cap.OVERLAP])) / np.sum(thr)
+        fl = np.zeros(len(k), bool)
+        fl[k == cap.BURST] = floor_entries(net, res.event_pore[k == cap.BURST], theta)
+        arc = thr & ~fl
+        floor_share[theta] = np.sum(fl) / np.sum(thr)
+        share[theta] = np.sum(np.isin(k, [cap.TOUCH, cap.OVERLAP])) / np.sum(arc)
+    print("floor-entry share", floor_share, "touch+overlap share of the arc events", share)
     assert np.sum(ca05[140.0].event_kind == cap.BURST) > 0.5 * np.sum(
         np.isin(ca05[140.0].event_kind, [cap.BURST, cap.TOUCH, cap.OVERLAP]))
+    assert floor_share[46.0] > 0.5 and floor_share[140.0] < 0.2, floor_share
     assert share[46.0] > share[140.0] + 0.3, share
 
 
