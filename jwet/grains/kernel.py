@@ -68,6 +68,62 @@ def _guarded_sqrt(x, ok):
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
 
 
+class _Lanes(NamedTuple):
+    """Per-lane results of the contact law, (L, N) with the grain index last."""
+
+    fx: jax.Array
+    fy: jax.Array
+    torque: jax.Array
+    history: jax.Array
+    fnorm: jax.Array
+    contact: jax.Array
+    w2: jax.Array
+    deep: jax.Array
+
+
+def _law(contact, overlap, nx, ny, reduced, vt, history, lever_radius, inv_n, inv_t, deep_limit,
+         effective_young, effective_shear, friction, dt) -> _Lanes:
+    """Hertz-Mindlin with Coulomb slip on a block of lanes (docs/model.md §R2.1-R2.2).
+
+    ``nx, ny``: unit normal from the grain to its partner; ``vt``: tangential relative
+    velocity (with the spins); ``inv_n``, ``inv_t``: 1/m_eff of the normal and of the
+    tangential (with rotation) motion, for ω² = k/m_eff; ``deep_limit``: the overlap past
+    which the law is meaningless (half the smaller radius).
+    """
+    overlap = jnp.where(contact, overlap, 0.0)
+    nx = jnp.where(contact, nx, 0.0)
+    ny = jnp.where(contact, ny, 0.0)
+    a = _guarded_sqrt(reduced * overlap, contact)
+    fn = (4.0 / 3.0) * effective_young * a * overlap
+    kt = 8.0 * effective_shear * a
+    limit = friction * fn
+    ft = jnp.where(contact, jnp.clip(history - kt * vt * dt, -limit, limit), 0.0)
+    fx = -fn * nx - ft * ny
+    fy = -fn * ny + ft * nx
+    dtype = overlap.dtype
+    return _Lanes(
+        fx=fx, fy=fy, torque=(lever_radius - 0.5 * overlap) * ft, history=ft,
+        fnorm=_guarded_sqrt(fx * fx + fy * fy, contact), contact=contact.astype(dtype),
+        w2=jnp.where(contact, jnp.maximum(2.0 * effective_young * a * inv_n, kt * inv_t), 0.0),
+        deep=(overlap > deep_limit).astype(dtype))
+
+
+def _sum_sum_max(acc, new):
+    return tuple(a + b for a, b in zip(acc[:5], new[:5])) + tuple(jnp.maximum(a, b) for a, b in zip(acc[5:], new[5:]))
+
+
+def _reduce_lanes(lanes: _Lanes):
+    """(Σ fx, Σ fy, Σ torque, Σ |F|, Σ contacts, max ω², max deep) over the lanes, per grain.
+
+    One variadic reduction, so that the law is evaluated once per lane for all seven
+    (separate reductions each re-evaluate the fused law on CPU). Max of ω² and of the
+    0/1 depth flag start from 0 (both are non-negative).
+    """
+    ops = (lanes.fx, lanes.fy, lanes.torque, lanes.fnorm, lanes.contact, lanes.w2, lanes.deep)
+    zero = jnp.zeros((), lanes.fx.dtype)
+    return jax.lax.reduce(ops, (zero,) * 7, _sum_sum_max, (0,))
+
+
 def step_forces(position, velocity, spin, pair_history, wall_history, idx, radius, active, inv_mass,
                 inv_rot_mass, inner_radius, outer_radius, effective_young, effective_shear, friction, dt,
                 external_force=None, external_torque=None) -> StepForces:
@@ -78,80 +134,66 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
       active: (N,) bool; pair_history: (N, M) and idx: (N, M) of the Dense list (idx = N
       marks an empty slot); wall_history: (N, 2), inner wall first.
 
-    Layout: lanes are (M + 2, N), the M neighbour slots then the inner and the outer wall,
-    grain index last; everything a lane needs from its partner comes from one gather of
-    a (9, N) table, and the five per-grain sums come from one reduction.
+    Layout: the pair lanes are (M, N) and the wall lanes (2, N), grain index last;
+    everything a pair lane needs from its partner comes from one gather of a (9, N)
+    table. The per-lane results are materialised once (an optimisation barrier: without
+    it XLA re-evaluates the whole law inside each reduction that reads it) and reduced
+    over the lanes to per-grain sums, then over the grains to the four scalars.
     """
     n, m_slots = idx.shape
     dtype = position.dtype
     x, y = position[:, 0], position[:, 1]
     vx, vy = velocity[:, 0], velocity[:, 1]
     inv_t = inv_mass + inv_rot_mass
+    spin_r = spin * radius
 
-    # --- geometry of the pair lanes (M, N): one gather of the partners' properties
-    table = jnp.stack([x, y, vx, vy, spin * radius, radius, inv_mass, inv_t, active.astype(dtype)])
+    # --- pair lanes (M, N): one gather of the partners' properties
+    table = jnp.stack([x, y, vx, vy, spin_r, radius, inv_mass, inv_t, active.astype(dtype)])
     slot = idx.T
     partner = table[:, jnp.minimum(slot, n - 1)]                      # (9, M, N)
     dx = partner[0] - x
     dy = partner[1] - y
     r2 = dx * dx + dy * dy
     positive = r2 > 0
-    r = jnp.sqrt(jnp.where(positive, r2, 1.0))
+    inv_r = jnp.where(positive, jax.lax.rsqrt(jnp.where(positive, r2, 1.0)), 0.0)
+    r = r2 * inv_r
     rj = partner[5]
     sigma = radius + rj
-    p_overlap = sigma - r
-    p_contact = (slot < n) & active & (partner[8] > 0) & positive & (p_overlap > 0)
-    p_reduced = radius * rj / jnp.where(sigma > 0, sigma, 1.0)
+    p_contact = (slot < n) & active & (partner[8] > 0) & positive & (sigma - r > 0)
+    nx, ny = dx * inv_r, dy * inv_r
+    # t = (−n_y, n_x); v_t = (v_i − v_j)·t + ω_i R_i + ω_j R_j
+    vt = (vx - partner[2]) * (-ny) + (vy - partner[3]) * nx + spin_r + partner[4]
+    pairs = _law(p_contact, sigma - r, nx, ny, radius * rj / jnp.where(sigma > 0, sigma, 1.0), vt,
+                 pair_history.T, radius, inv_mass + partner[6], inv_t + partner[7],
+                 0.5 * jnp.minimum(radius, rj), effective_young, effective_shear, friction, dt)
 
-    # --- geometry of the wall lanes (2, N): inner (convex, s = −1) and outer (concave, s = +1)
+    # --- wall lanes (2, N): inner (convex, s = −1) and outer (concave, s = +1); a wall does not move
     sign = jnp.asarray([[-1.0], [1.0]], dtype)
-    wall_r = jnp.stack([jnp.full((1,), inner_radius, dtype), jnp.full((1,), outer_radius, dtype)])
+    wall_r = jnp.asarray([[inner_radius], [outer_radius]], dtype)
     dist2 = x * x + y * y
     has_dist = dist2 > 0
-    dist = jnp.sqrt(jnp.where(has_dist, dist2, 1.0))
+    inv_d = jnp.where(has_dist, jax.lax.rsqrt(jnp.where(has_dist, dist2, 1.0)), 0.0)
+    dist = dist2 * inv_d
     w_overlap = radius + sign * dist - sign * wall_r                  # R_in + R − |x|,  |x| + R − R_out
     w_contact = active & has_dist & (w_overlap > 0)
-    w_reduced = radius * wall_r / (wall_r - sign * radius)
+    wnx, wny = sign * x * inv_d, sign * y * inv_d
+    wvt = vx * (-wny) + vy * wnx + spin_r
+    walls = _law(w_contact, w_overlap, wnx, wny, radius * wall_r / (wall_r - sign * radius), wvt,
+                 wall_history.T, radius, inv_mass, inv_t, 0.5 * radius,
+                 effective_young, effective_shear, friction, dt)
 
-    # --- the contact law on all M + 2 lanes
-    zeros = jnp.zeros((2, n), dtype)
-    contact = jnp.concatenate([p_contact, w_contact])
-    overlap = jnp.where(contact, jnp.concatenate([p_overlap, w_overlap]), 0.0)
-    nx = jnp.where(contact, jnp.concatenate([dx / r, sign * x / dist]), 0.0)   # from the grain to the partner
-    ny = jnp.where(contact, jnp.concatenate([dy / r, sign * y / dist]), 0.0)
-    reduced = jnp.concatenate([p_reduced, w_reduced])
-    a = _guarded_sqrt(reduced * overlap, contact)
-    fn = (4.0 / 3.0) * effective_young * a * overlap
-    kt = 8.0 * effective_shear * a
-    # t = (−n_y, n_x); v_t = (v_i − v_j)·t + ω_i R_i + ω_j R_j (a wall does not move)
-    vt = ((vx - jnp.concatenate([partner[2], zeros])) * (-ny) + (vy - jnp.concatenate([partner[3], zeros])) * nx
-          + spin * radius + jnp.concatenate([partner[4], zeros]))
-    limit = friction * fn
-    history = jnp.concatenate([pair_history.T, wall_history.T])
-    ft = jnp.where(contact, jnp.clip(history - kt * vt * dt, -limit, limit), 0.0)
-    cfx = -fn * nx - ft * ny
-    cfy = -fn * ny + ft * nx
-    torque = (radius - 0.5 * overlap) * ft
-    w2 = jnp.where(contact, jnp.maximum(2.0 * effective_young * a * (inv_mass + jnp.concatenate([partner[6], zeros])),
-                                        kt * (inv_t + jnp.concatenate([partner[7], zeros]))), 0.0)
-    half_partner = jnp.concatenate([0.5 * rj, jnp.full((2, n), jnp.inf, dtype)])
-    deep = overlap > jnp.minimum(0.5 * radius, half_partner)
-    fnorm = _guarded_sqrt(cfx * cfx + cfy * cfy, contact)
-    sums = jnp.sum(jnp.stack([cfx, cfy, torque, fnorm, contact.astype(dtype)]), axis=1)   # (5, N)
-    peaks = jnp.max(jnp.stack([w2, deep.astype(dtype)]), axis=1, initial=0.0)                # (2, N)
-
-    force = sums[:2].T
-    tq = sums[2]
+    fx, fy, tq, fnorm, count, w2, deep = (p + w for p, w in zip(_reduce_lanes(pairs), _reduce_lanes(walls)))
+    force = jnp.stack([fx, fy], axis=1)
     if external_force is not None:
         force = force + external_force
     if external_torque is not None:
         tq = tq + external_torque
     force = jnp.where(active[:, None], force, 0.0)
     tq = jnp.where(active, tq, 0.0)
-    # the scalars in two reductions (each scalar reduction is a pass of its own on CPU)
-    totals = jnp.sum(jnp.stack([sums[3], sums[4]]), axis=1)
-    maxima = jnp.max(peaks, axis=1)
-    return StepForces(force=force, torque=tq, pair_history=ft[:m_slots].T, wall_history=ft[m_slots:].T,
+    # the scalars in two reductions over the grains (each scalar reduction is a pass on CPU)
+    totals = jnp.sum(jnp.stack([fnorm, count]), axis=1)
+    maxima = jnp.max(jnp.stack([w2, deep]), axis=1, initial=0.0)
+    return StepForces(force=force, torque=tq, pair_history=pairs.history.T, wall_history=walls.history.T,
                       w2_max=maxima[0], too_deep=maxima[1] > 0,
                       contact_force_sum=totals[0], n_contacts=totals[1])
 
