@@ -121,7 +121,7 @@ def _reduce_lanes(lanes: _Lanes):
     """
     ops = (lanes.fx, lanes.fy, lanes.torque, lanes.fnorm, lanes.contact, lanes.w2, lanes.deep)
     zero = jnp.zeros((), lanes.fx.dtype)
-    return jax.lax.reduce(ops, (zero,) * 7, _sum_sum_max, (0,))
+    return jax.lax.reduce(ops, (zero,) * 7, _sum_sum_max, (1,))
 
 
 def step_forces(position, velocity, spin, pair_history, wall_history, idx, radius, active, inv_mass,
@@ -148,38 +148,40 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
     spin_r = spin * radius
 
     # --- pair lanes (M, N): one gather of the partners' properties
-    table = jnp.stack([x, y, vx, vy, spin_r, radius, inv_mass, inv_t, active.astype(dtype)])
-    slot = idx.T
-    partner = table[:, jnp.minimum(slot, n - 1)]                      # (9, M, N)
+    table = jnp.stack([x, y, vx, vy, spin_r, radius, inv_mass, inv_t, active.astype(dtype)], axis=1)
+    slot = idx
+    partner = jnp.moveaxis(table[jnp.minimum(slot, n - 1)], -1, 0)   # (9, N, M)
+    x, y, vx, vy, spin_r, radius, inv_mass, inv_t = (c[:, None] for c in (x, y, vx, vy, spin_r, radius, inv_mass, inv_t))
+    act = active[:, None]
     dx = partner[0] - x
     dy = partner[1] - y
     r2 = dx * dx + dy * dy
     positive = r2 > 0
-    inv_r = jnp.where(positive, jax.lax.rsqrt(jnp.where(positive, r2, 1.0)), 0.0)
-    r = r2 * inv_r
+    r = jnp.sqrt(jnp.where(positive, r2, 1.0))
     rj = partner[5]
     sigma = radius + rj
-    p_contact = (slot < n) & active & (partner[8] > 0) & positive & (sigma - r > 0)
+    p_contact = (slot < n) & act & (partner[8] > 0) & positive & (sigma - r > 0)
+    inv_r = 1.0 / r                                                   # one divide for both components
     nx, ny = dx * inv_r, dy * inv_r
     # t = (−n_y, n_x); v_t = (v_i − v_j)·t + ω_i R_i + ω_j R_j
     vt = (vx - partner[2]) * (-ny) + (vy - partner[3]) * nx + spin_r + partner[4]
     pairs = _law(p_contact, sigma - r, nx, ny, radius * rj / jnp.where(sigma > 0, sigma, 1.0), vt,
-                 pair_history.T, radius, inv_mass + partner[6], inv_t + partner[7],
+                 pair_history, radius, inv_mass + partner[6], inv_t + partner[7],
                  0.5 * jnp.minimum(radius, rj), effective_young, effective_shear, friction, dt)
 
     # --- wall lanes (2, N): inner (convex, s = −1) and outer (concave, s = +1); a wall does not move
-    sign = jnp.asarray([[-1.0], [1.0]], dtype)
-    wall_r = jnp.asarray([[inner_radius], [outer_radius]], dtype)
+    sign = jnp.asarray([-1.0, 1.0], dtype)
+    wall_r = jnp.asarray([inner_radius, outer_radius], dtype)
     dist2 = x * x + y * y
     has_dist = dist2 > 0
-    inv_d = jnp.where(has_dist, jax.lax.rsqrt(jnp.where(has_dist, dist2, 1.0)), 0.0)
-    dist = dist2 * inv_d
+    dist = jnp.sqrt(jnp.where(has_dist, dist2, 1.0))
     w_overlap = radius + sign * dist - sign * wall_r                  # R_in + R − |x|,  |x| + R − R_out
-    w_contact = active & has_dist & (w_overlap > 0)
-    wnx, wny = sign * x * inv_d, sign * y * inv_d
+    w_contact = act & has_dist & (w_overlap > 0)
+    inv_d = sign / dist
+    wnx, wny = x * inv_d, y * inv_d
     wvt = vx * (-wny) + vy * wnx + spin_r
     walls = _law(w_contact, w_overlap, wnx, wny, radius * wall_r / (wall_r - sign * radius), wvt,
-                 wall_history.T, radius, inv_mass, inv_t, 0.5 * radius,
+                 wall_history, radius, inv_mass, inv_t, 0.5 * radius,
                  effective_young, effective_shear, friction, dt)
 
     fx, fy, tq, fnorm, count, w2, deep = (p + w for p, w in zip(_reduce_lanes(pairs), _reduce_lanes(walls)))
@@ -193,7 +195,7 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
     # the scalars in two reductions over the grains (each scalar reduction is a pass on CPU)
     totals = jnp.sum(jnp.stack([fnorm, count]), axis=1)
     maxima = jnp.max(jnp.stack([w2, deep]), axis=1, initial=0.0)
-    return StepForces(force=force, torque=tq, pair_history=pairs.history.T, wall_history=walls.history.T,
+    return StepForces(force=force, torque=tq, pair_history=pairs.history, wall_history=walls.history,
                       w2_max=maxima[0], too_deep=maxima[1] > 0,
                       contact_force_sum=totals[0], n_contacts=totals[1])
 
