@@ -28,7 +28,7 @@ from __future__ import annotations
 import enum
 import functools
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -250,28 +250,42 @@ def finish(dem: DEM, state: GrainState, drifted, neighbors, grains: Grains, mate
     Carries the history over a rebuild, evaluates the forces, damps and kicks. A list that
     overflowed rejects the step: the input state is returned with ``NEIGHBOR_OVERFLOW`` set.
     """
+    return _finish(dem, state, drifted, neighbors, None, grains, material, dt, external_force, external_torque)[0]
+
+
+def _finish(dem: DEM, state: GrainState, drifted, neighbors, half, grains: Grains, material: GrainMaterial, dt,
+            external_force=None, external_torque=None):
+    """:func:`finish`, on the half list ``half`` of ``state.neighbors`` when one is given.
+
+    Returns ``(state, half)``: with a half list, the half list of the new neighbour list
+    (rebuilt with it, in the same branch as the history remap), else None.
+    """
     position, angle, v_half, w_half = drifted
     active = grains.active
     m = bead_mass(grains.radius, material.density)
     inertia = bead_inertia(grains.radius, material.density)
-    half = 0.5 * dt
+    half_dt = 0.5 * dt
     overflow = neighbors.did_buffer_overflow.astype(bool)
-    pair_history = jax.lax.cond(
-        nb.was_rebuilt(state.neighbors, neighbors),
-        lambda h: nb.remap_history(state.neighbors.idx, h, neighbors.idx, dem.n_grains),
-        lambda h: h,
-        state.pair_history,
-    )
-    forces = kernel.step_forces(
-        position, v_half, w_half, pair_history, state.wall_history, neighbors.idx, grains.radius, active,
-        1.0 / m, grains.radius**2 / inertia, dem.inner_radius, dem.outer_radius,
-        material.effective_young_modulus, material.effective_shear_modulus, material.friction, dt,
-        external_force, external_torque)
+
+    def carried(h):
+        return nb.remap_history(state.neighbors.idx, h[0], neighbors.idx, dem.n_grains), (
+            None if half is None else nb.half_list(neighbors.idx, dem.n_grains))
+
+    pair_history, new_half = jax.lax.cond(nb.was_rebuilt(state.neighbors, neighbors), carried, lambda h: h,
+                                          (state.pair_history, half))
+    args = (position, v_half, w_half, pair_history, state.wall_history)
+    rest = (grains.radius, active, 1.0 / m, grains.radius**2 / inertia, dem.inner_radius, dem.outer_radius,
+            material.effective_young_modulus, material.effective_shear_modulus, material.friction, dt,
+            external_force, external_torque)
+    if half is None:
+        forces = kernel.step_forces(*args, neighbors.idx, *rest)
+    else:
+        forces = kernel.half_step_forces(*args, new_half, *rest)
     alpha = material.local_damping
     force_d = cundall_damping(forces.force, v_half, alpha)
     torque_d = cundall_damping(forces.torque, w_half, alpha)
-    velocity = jnp.where(active[:, None], v_half + half * force_d / m[:, None], 0.0)
-    spin = jnp.where(active, w_half + half * torque_d / inertia, 0.0)
+    velocity = jnp.where(active[:, None], v_half + half_dt * force_d / m[:, None], 0.0)
+    spin = jnp.where(active, w_half + half_dt * torque_d / inertia, 0.0)
 
     ratio, err = kernel.ratio_and_error(position, velocity, forces, active, dt)
     new = GrainState(
@@ -279,10 +293,30 @@ def finish(dem: DEM, state: GrainState, drifted, neighbors, grains: Grains, mate
         pair_history=forces.pair_history, wall_history=forces.wall_history, neighbors=neighbors,
         unbalanced_ratio=ratio, error=state.error | err, step=state.step + 1,
     )
-    rejected = state.replace(error=state.error | int(GrainError.NEIGHBOR_OVERFLOW))
+    rejected = (state.replace(error=state.error | int(GrainError.NEIGHBOR_OVERFLOW)), half)
     # A select per leaf, not a branch: on CPU a lax.cond copies every leaf of the state
     # on its way out, a select fuses into the fusions that make the new leaves.
-    return jax.tree.map(lambda old, fresh: jnp.where(overflow, old, fresh), rejected, new)
+    return jax.tree.map(lambda old, fresh: jnp.where(overflow, old, fresh), rejected, (new, new_half))
+
+
+class _Carry(NamedTuple):
+    """Loop carry of the jitted step loops: the state and the half list of its neighbour list."""
+
+    state: GrainState
+    half: nb.HalfList
+
+
+def _carry(dem: DEM, state: GrainState) -> _Carry:
+    return _Carry(state, nb.half_list(state.neighbors.idx, dem.n_grains))
+
+
+def _step_carry(dem: DEM, c: _Carry, grains: Grains, material: GrainMaterial, dt, external_force=None,
+                external_torque=None) -> _Carry:
+    """:func:`step` on the half list (each pair once, :func:`jwet.grains.kernel.half_step_forces`)."""
+    drifted = drift(c.state, grains, material, dt)
+    neighbors = nb.update(c.state.neighbors, drifted[0], dem.neighbor)
+    return _Carry(*_finish(dem, c.state, drifted, neighbors, c.half, grains, material, dt,
+                           external_force, external_torque))
 
 
 def step(dem: DEM, state: GrainState, grains: Grains, material: GrainMaterial, dt,
@@ -301,16 +335,17 @@ def _run_while(dem, state, grains, material, dt, max_steps, tolerance, external_
     """Steps until converged (ratio < tolerance), an error, or ``max_steps`` in this call."""
     start = state.step
 
-    def cond(s):
+    def cond(c):
+        s = c.state
         busy = (s.step - start) < max_steps
         ok = s.error == 0
         unconverged = ~(s.unbalanced_ratio < tolerance) | (s.step == start)
         return busy & ok & unconverged
 
-    def body(s):
-        return step(dem, s, grains, material, dt, external_force, external_torque)
+    def body(c):
+        return _step_carry(dem, c, grains, material, dt, external_force, external_torque)
 
-    return jax.lax.while_loop(cond, body, state)
+    return jax.lax.while_loop(cond, body, _carry(dem, state)).state
 
 
 @functools.partial(jax.jit, static_argnames=("dem",))
@@ -329,13 +364,13 @@ def run_scan(dem: DEM, state: GrainState, grains: Grains, material: GrainMateria
              external_force=None, external_torque=None) -> GrainState:
     """Jitted: exactly ``n_steps`` steps with ``lax.scan`` (steps after an error are no-ops)."""
 
-    def body(s, _):
-        new = step(dem, s, grains, material, dt, external_force, external_torque)
+    def body(c, _):
+        new = _step_carry(dem, c, grains, material, dt, external_force, external_torque)
         # a select rather than lax.cond, which copies every leaf of the state on CPU
-        return jax.tree.map(lambda old, fresh: jnp.where(s.error != 0, old, fresh), s, new), None
+        return jax.tree.map(lambda old, fresh: jnp.where(c.state.error != 0, old, fresh), c, new), None
 
-    state, _ = jax.lax.scan(body, state, None, length=n_steps)
-    return state
+    carry, _ = jax.lax.scan(body, _carry(dem, state), None, length=n_steps)
+    return carry.state
 
 
 # --------------------------------------------------------------------------- host drivers

@@ -10,26 +10,41 @@ R − δ/2 between grains, R − δ/2 at a wall; docs/model.md §R2.1–R2.2)::
 :func:`jwet.grains.dynamics.evaluate` returns every per-contact quantity (dicts over the
 (N, M) slots of the Dense neighbour list) for measures; a time step needs far less: the
 summed force and torque on each grain, the new tangential histories, and four numbers
-for the error bits and the convergence test. This kernel computes only those: the lanes
-are the M neighbour slots and the two walls, (M + 2, N) with the grain index last; one
-gather of a (9, N) table brings each lane its partner's position, velocity, spin·R,
-radius, 1/m, 1/m + R²/I and activity; the five per-grain sums are one reduction, the
-four scalars two more. The step got 1.4-1.8x faster in CPU time than with ``evaluate``
-at N = 1109 (one core, single-threaded XLA, the two versions side by side in one
-process, 2026-12-21); against LAMMPS see benchmarks/dem_throughput.py. Two differences from
-``evaluate``, in rounding only (tests/grains/test_kernel.py):
+for the error bits and the convergence test. This kernel computes only those. The pair
+lanes are the (N, M) slots of the list, the wall lanes (N, 2); one gather of an (N, 9)
+table brings each pair lane its partner's position, velocity, spin·R, radius, 1/m,
+1/m + R²/I and activity; the law (:func:`_law`) runs on both blocks; one variadic
+reduction per block (:func:`_reduce_lanes`) gives the seven per-grain sums and maxima,
+and two short reductions over the grains the four scalars.
+
+Why this shape (XLA CPU, profiled with benchmarks/dem_step_profile.py, N = 1109): XLA
+fuses the cheap elementwise law into every consumer that reads it and re-evaluates it
+there. With the per-lane results stacked into one (5, M + 2, N) sum (the previous
+layout), that one reduction took 46 % of the step (209 of 455 µs); separate reductions
+are no better (each re-evaluates the law). A single variadic ``lax.reduce`` reads each
+lane once for all seven results; what is left is the law evaluated twice (in the
+reduction and in the history output, 110 + 55 µs), the gather (35 µs) and the square
+roots (45 µs). ``jax.lax.optimization_barrier`` does not help: the CPU pipeline removes
+it before fusion. Step CPU time 455 → 349 µs at N = 1109 (one core, loaded machine;
+against LAMMPS see benchmarks/dem_throughput.py). Two differences from ``evaluate``, in
+rounding only (tests/grains/test_kernel.py):
 
 * F_n = (4/3) E* a δ in closed form (as LAMMPS ``hertz/material`` writes it) instead of
-  the derivative of jax-md's ``soft_sphere`` energy (a ``pow`` per slot);
-* the sums over the slots and walls are taken in one order.
+  the derivative of jax-md's soft-sphere energy (a ``pow`` per slot); n = d · (1/r);
+* the sums over the slots and walls are taken in another order.
+
+The distance r is the correctly rounded √(r²): δ = σ − r cancels, an error of one ulp in
+r is ε σ/δ ≈ 1e-12 relative in δ (r² · rsqrt(r²), tried, failed test_kernel's 1e-12).
 
 The Dense list is a full list (each contact seen from both grains): the force on j of
 the pair (i, j) is computed again in j's row, with exactly the opposite sign (the scalar
 history is the same from both sides, docs/model.md §R2.2), so no scatter is needed. A
-half list (each pair once, the reaction scattered with a segment sum) would halve the
-contact arithmetic, at the price of a scatter and of a second pair layout in the state,
-which every measure (``evaluate``'s (N, M) dicts, jwet.analysis, jwet.sensitivity) and
-the checkpoints read; it was not tried here.
+half list (each pair once) would halve the lanes of the law, the gather and the roots
+(about 60 % of the step above), at the price of a scatter or a gather back to the
+grains and of a second pair layout: the state's (N, M) layout is what every measure
+(``evaluate``'s dicts, jwet.analysis, jwet.sensitivity, jwet.grains.mobility) and the
+checkpoints read, so the half layout would live in the step loops only (built from the
+Dense list at each rebuild, carried beside the state). Not done yet.
 """
 
 from __future__ import annotations
@@ -198,6 +213,97 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
     return StepForces(force=force, torque=tq, pair_history=pairs.history, wall_history=walls.history,
                       w2_max=maxima[0], too_deep=maxima[1] > 0,
                       contact_force_sum=totals[0], n_contacts=totals[1])
+
+
+def _sum_sum_sum_max(acc, new):
+    return (acc[0] + new[0], acc[1] + new[1], jnp.maximum(acc[2], new[2]), jnp.maximum(acc[3], new[3]))
+
+
+def half_step_forces(position, velocity, spin, pair_history, wall_history, half, radius, active, inv_mass,
+                     inv_rot_mass, inner_radius, outer_radius, effective_young, effective_shear, friction, dt,
+                     external_force=None, external_torque=None) -> StepForces:
+    """:func:`step_forces` with each pair computed once, on the lanes of a half list.
+
+    ``half`` is the :class:`jwet.grains.neighbors.HalfList` of the Dense list whose slots
+    ``pair_history`` (N, M) follows. The law runs on the P = N M / 2 pair lanes from the
+    first grain's side; the second grain gets the opposite force and the same scalar
+    history (docs/model.md §R2.2) with its own lever R_j − δ/2. The per-lane results go
+    back to the (N, M) slots by a gather (``half.lane``, ``half.sign``), where one
+    variadic reduction sums them per grain, and the new history is written to both
+    slots of each pair. Same law as :func:`step_forces`; the results differ in rounding
+    only (the full list evaluates the pair twice, with sums in another order).
+    """
+    n, m_slots = half.lane.shape
+    dtype = position.dtype
+    x, y = position[:, 0], position[:, 1]
+    vx, vy = velocity[:, 0], velocity[:, 1]
+    inv_t = inv_mass + inv_rot_mass
+    spin_r = spin * radius
+
+    # --- pair lanes (P,): the properties of both grains, a padding row N for unused lanes
+    columns = (x, y, vx, vy, spin_r, radius, inv_mass, inv_t, active.astype(dtype))
+    # one 1-D gather per property (XLA fuses them into the law); index N (unused lane) reads 0
+    gi = [c.at[half.first].get(mode="fill", fill_value=0) for c in columns]
+    gj = [c.at[half.second].get(mode="fill", fill_value=0) for c in columns]
+    dx = gj[0] - gi[0]
+    dy = gj[1] - gi[1]
+    r2 = dx * dx + dy * dy
+    positive = r2 > 0
+    r = jnp.sqrt(jnp.where(positive, r2, 1.0))
+    ri, rj = gi[5], gj[5]
+    sigma = ri + rj
+    contact = (gi[8] > 0) & (gj[8] > 0) & positive & (sigma - r > 0)
+    inv_r = 1.0 / r
+    nx, ny = dx * inv_r, dy * inv_r
+    vt = (gi[2] - gj[2]) * (-ny) + (gi[3] - gj[3]) * nx + gi[4] + gj[4]
+    history = pair_history.ravel()[jnp.minimum(half.first_slot, n * m_slots - 1)]
+    pairs = _law(contact, sigma - r, nx, ny, ri * rj / jnp.where(sigma > 0, sigma, 1.0), vt, history,
+                 ri, gi[6] + gj[6], gi[7] + gj[7], 0.5 * jnp.minimum(ri, rj),
+                 effective_young, effective_shear, friction, dt)
+    torque_second = (rj - 0.5 * jnp.where(contact, sigma - r, 0.0)) * pairs.history
+    p_totals = jax.lax.reduce((pairs.fnorm, pairs.contact, pairs.w2, pairs.deep), (jnp.zeros((), dtype),) * 4,
+                              _sum_sum_sum_max, (0,))
+
+    # --- to the grains: the reaction scattered to the second grain (one scatter-add of the
+    # first and the second ends together); the history written to both slots of the pair
+    ends = jnp.concatenate([half.first, half.second])
+    values = jnp.stack([jnp.concatenate([pairs.fx, -pairs.fx]), jnp.concatenate([pairs.fy, -pairs.fy]),
+                        jnp.concatenate([pairs.torque, torque_second])], axis=1)
+    sums = jax.ops.segment_sum(values, ends, num_segments=n + 1)[:n]    # (N, 3), segment N: unused lanes
+    slots = jnp.concatenate([half.first_slot, half.second_slot])
+    new_history = (jnp.zeros((n * m_slots + 1,), dtype).at[slots].set(jnp.concatenate([pairs.history] * 2))
+                   [:n * m_slots].reshape(n, m_slots))
+
+    # --- wall lanes (N, 2), as in step_forces
+    xc, yc, vxc, vyc, src, radc, imc, itc = (c[:, None] for c in (x, y, vx, vy, spin_r, radius, inv_mass, inv_t))
+    sign_w = jnp.asarray([-1.0, 1.0], dtype)
+    wall_r = jnp.asarray([inner_radius, outer_radius], dtype)
+    dist2 = xc * xc + yc * yc
+    has_dist = dist2 > 0
+    dist = jnp.sqrt(jnp.where(has_dist, dist2, 1.0))
+    w_overlap = radc + sign_w * dist - sign_w * wall_r
+    w_contact = active[:, None] & has_dist & (w_overlap > 0)
+    inv_d = sign_w / dist
+    wnx, wny = xc * inv_d, yc * inv_d
+    wvt = vxc * (-wny) + vyc * wnx + src
+    walls = _law(w_contact, w_overlap, wnx, wny, radc * wall_r / (wall_r - sign_w * radc), wvt,
+                 wall_history, radc, imc, itc, 0.5 * radc, effective_young, effective_shear, friction, dt)
+    wfx, wfy, wtq, wfnorm, wcount, ww2, wdeep = _reduce_lanes(walls)
+    sfx, sfy, stq = sums[:, 0], sums[:, 1], sums[:, 2]
+
+    force = jnp.stack([sfx + wfx, sfy + wfy], axis=1)
+    tq = stq + wtq
+    if external_force is not None:
+        force = force + external_force
+    if external_torque is not None:
+        tq = tq + external_torque
+    force = jnp.where(active[:, None], force, 0.0)
+    tq = jnp.where(active, tq, 0.0)
+    w_totals = jnp.sum(jnp.stack([wfnorm, wcount]), axis=1)
+    w_maxima = jnp.max(jnp.stack([ww2, wdeep]), axis=1, initial=0.0)
+    return StepForces(force=force, torque=tq, pair_history=new_history, wall_history=walls.history,
+                      w2_max=jnp.maximum(p_totals[2], w_maxima[0]), too_deep=jnp.maximum(p_totals[3], w_maxima[1]) > 0,
+                      contact_force_sum=2.0 * p_totals[0] + w_totals[0], n_contacts=2.0 * p_totals[1] + w_totals[1])
 
 
 def ratio_and_error(position, velocity, forces: StepForces, active, dt):

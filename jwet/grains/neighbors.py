@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -159,3 +160,52 @@ def reallocate(neighbor_fn, old_neighbors, old_history, position, config: Neighb
 def suggested_skin(mean_diameter: float) -> float:
     """Default skin: a tenth of the mean diameter (rebuilds every ~skin/(2 v Δt) steps)."""
     return 0.1 * mean_diameter
+
+
+class HalfList(NamedTuple):
+    """Each pair of a symmetric Dense list once, with the way back to the (N, M) slots.
+
+    P = ⌊N M / 2⌋ lanes (a full list of capacity M holds at most N M / 2 pairs); lane p
+    holds the pair (first[p], second[p]) with first < second, read from slot
+    ``first_slot[p]`` of the flattened (N M) list (its history is read there) and seen
+    from the other side at ``second_slot[p]`` (N M for an unused lane). Unused lanes have first = second = N.
+    ``lane`` (N, M) is the lane of each slot (P for an empty slot), ``sign`` (N, M) is +1
+    where the slot's grain is ``first``, −1 where it is ``second``, 0 for an empty slot.
+    """
+
+    first: jax.Array
+    second: jax.Array
+    first_slot: jax.Array
+    second_slot: jax.Array
+    lane: jax.Array
+    sign: jax.Array
+
+
+def half_list(idx, n_grains: int) -> HalfList:
+    """The half list of a symmetric Dense list ``idx`` (N, M) (jittable; O(N M²)).
+
+    The owner of a pair is its smaller index; its slot keeps the pair's history. The
+    other slot of the pair (j's slot that holds i) is found by matching j's row against
+    i; jax-md's Dense list is symmetric (d(i, j) = d(j, i) exactly), so it exists.
+    """
+    n, m = idx.shape
+    p_cap = (n * m) // 2
+    rows = jnp.arange(n, dtype=idx.dtype)[:, None]
+    owner = (idx < n_grains) & (idx > rows)
+    j = jnp.minimum(idx, n - 1)
+    mirror = jnp.argmax(idx[j] == rows[:, :, None], axis=-1)            # slot of i in j's row
+    flat_owner = owner.ravel()
+    where = jnp.where(flat_owner, jnp.cumsum(flat_owner) - 1, p_cap)      # lane of each owner slot
+    flat = jnp.arange(n * m, dtype=idx.dtype)
+    first = jnp.full((p_cap + 1,), n, idx.dtype).at[where].set(jnp.broadcast_to(rows, (n, m)).ravel())[:p_cap]
+    second = jnp.full((p_cap + 1,), n, idx.dtype).at[where].set(idx.ravel())[:p_cap]
+    first_slot = jnp.full((p_cap + 1,), n * m, idx.dtype).at[where].set(flat)[:p_cap]
+    second_slot = (j * m + mirror).ravel()
+    lanes = jnp.arange(p_cap + 1, dtype=idx.dtype)
+    lane = (jnp.full((n * m + 1,), p_cap, idx.dtype)
+            .at[jnp.where(flat_owner, flat, n * m)].set(lanes[jnp.minimum(where, p_cap)])
+            .at[jnp.where(flat_owner, second_slot, n * m)].set(lanes[jnp.minimum(where, p_cap)]))[:n * m]
+    sign = jnp.where(owner, 1, jnp.where(idx < n_grains, -1, 0)).astype(jnp.int8)
+    second_lane = jnp.full((p_cap + 1,), n * m, idx.dtype).at[where].set(second_slot)[:p_cap]
+    return HalfList(first=first, second=second, first_slot=first_slot, second_slot=second_lane,
+                    lane=lane.reshape(n, m), sign=sign)
