@@ -264,15 +264,27 @@ def half_step_forces(position, velocity, spin, pair_history, wall_history, half,
     p_totals = jax.lax.reduce((pairs.fnorm, pairs.contact, pairs.w2, pairs.deep), (jnp.zeros((), dtype),) * 4,
                               _sum_sum_sum_max, (0,))
 
-    # --- to the grains: the reaction scattered to the second grain (one scatter-add of the
-    # first and the second ends together); the history written to both slots of the pair
-    ends = jnp.concatenate([half.first, half.second])
-    values = jnp.stack([jnp.concatenate([pairs.fx, -pairs.fx]), jnp.concatenate([pairs.fy, -pairs.fy]),
-                        jnp.concatenate([pairs.torque, torque_second])], axis=1)
-    sums = jax.ops.segment_sum(values, ends, num_segments=n + 1)[:n]    # (N, 3), segment N: unused lanes
-    slots = jnp.concatenate([half.first_slot, half.second_slot])
-    new_history = (jnp.zeros((n * m_slots + 1,), dtype).at[slots].set(jnp.concatenate([pairs.history] * 2))
-                   [:n * m_slots].reshape(n, m_slots))
+    # --- materialise the per-pair results once: a variadic reduction over a padded axis of
+    # two (the second entry zero) is one fusion that evaluates the law once per lane;
+    # every other consumer (a gather, a scatter, a stack) would re-evaluate it per read.
+    def pad(v):
+        return jnp.stack([v, jnp.zeros_like(v)], axis=1)
+
+    zero = jnp.zeros((), dtype)
+    fx, fy, tq1, tq2, ft = jax.lax.reduce(
+        tuple(pad(v) for v in (pairs.fx, pairs.fy, pairs.torque, torque_second, pairs.history)), (zero,) * 5,
+        lambda a, b: tuple(u + v for u, v in zip(a, b)), (1,))
+    # --- back to the slots (N, M) by a gather (lane P is an empty lane), summed per grain
+    def back(v):
+        return v.at[half.lane].get(mode="fill", fill_value=0)
+
+    sign = half.sign.astype(dtype)
+    slot_fx = sign * back(fx)
+    slot_fy = sign * back(fy)
+    slot_tq = jnp.where(half.sign > 0, back(tq1), back(tq2))
+    new_history = back(ft)
+    sfx, sfy, stq = jax.lax.reduce((slot_fx, slot_fy, slot_tq), (zero,) * 3,
+                                   lambda a, b: tuple(u + v for u, v in zip(a, b)), (1,))
 
     # --- wall lanes (N, 2), as in step_forces
     xc, yc, vxc, vyc, src, radc, imc, itc = (c[:, None] for c in (x, y, vx, vy, spin_r, radius, inv_mass, inv_t))
@@ -289,7 +301,6 @@ def half_step_forces(position, velocity, spin, pair_history, wall_history, half,
     walls = _law(w_contact, w_overlap, wnx, wny, radc * wall_r / (wall_r - sign_w * radc), wvt,
                  wall_history, radc, imc, itc, 0.5 * radc, effective_young, effective_shear, friction, dt)
     wfx, wfy, wtq, wfnorm, wcount, ww2, wdeep = _reduce_lanes(walls)
-    sfx, sfy, stq = sums[:, 0], sums[:, 1], sums[:, 2]
 
     force = jnp.stack([sfx + wfx, sfy + wfy], axis=1)
     tq = stq + wtq
