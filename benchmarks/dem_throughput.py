@@ -1,8 +1,10 @@
 """DEM throughput: particle-steps per second of the full grain step, jwet against LAMMPS.
 
-The full step is what every relaxation runs: contacts (Hertz via jax-md + Mindlin
-history), both walls, Cundall damping and velocity Verlet, with the neighbour-list
-update. Sizes: N ≈ 1000 (the 'medium' scene at φ0 = 0.84), the paper scene (φ0 = 0.84,
+The full step is what every relaxation runs: contacts (Hertz-Mindlin with history,
+each pair once on the half list of jax-md's Dense list), both walls, Cundall damping
+and velocity Verlet, with the neighbour-list update. ``--full-list`` also times the
+step on the full list (each pair from both sides, as ``dyn.step`` and the batched
+steps run it), float64, for the half/full ratio. Sizes: N ≈ 1000 (the 'medium' scene at φ0 = 0.84), the paper scene (φ0 = 0.84,
 6480 grains) and a larger one ('large', 26 000 grains). jwet runs in float64 and float32;
 compile time is measured apart from run time. LAMMPS (``pair granular`` hertz/material +
 mindlin/force, ``fix damping/cundall``, 1 MPI rank) runs the same packing, same Δt and
@@ -15,7 +17,7 @@ grains at φ = 0.84 (generating a 26 000-grain DEM packing takes longer than the
 relaxed for a few hundred steps so that it carries contact forces.
 
     python benchmarks/dem_throughput.py [--sizes medium paper large] [--steps 1000] [--no-lammps]
-        [--cpu 0] [--lattice paper]
+        [--cpu 0] [--lattice paper] [--full-list]
 
 Threads: the process pins itself to one core (``--cpu``, ``os.sched_setaffinity``) and
 XLA runs single-threaded (``--xla_cpu_multi_thread_eigen=false`` in ``XLA_FLAGS``,
@@ -32,6 +34,7 @@ Writes benchmarks/results/dem_throughput.json.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -117,7 +120,18 @@ def get_packing(name, lattice=()):
     return scene, p.positions, p.radii, "jwet.grains.packing.pack (DEM radius growth), seed 0"
 
 
-def time_jwet(scene, positions, radii, n_steps, dtype, settle_steps=0):
+@functools.partial(jax.jit, static_argnames=("dem", "n_steps"))
+def full_list_scan(dem, state, grains, mat, dt, n_steps):
+    """``run_scan`` on the full list: ``dyn.step`` (each pair from both sides) in a scan."""
+
+    def body(s, _):
+        new = dyn.step(dem, s, grains, mat, dt)
+        return jax.tree.map(lambda old, fresh: jnp.where(s.error != 0, old, fresh), s, new), None
+
+    return jax.lax.scan(body, state, None, length=n_steps)[0]
+
+
+def time_jwet(scene, positions, radii, n_steps, dtype, settle_steps=0, full_list=False):
     mat = GrainMaterial().as_arrays(dtype)
     n = radii.size
     grains = Grains(jnp.asarray(radii, dtype), jnp.ones(n, bool))
@@ -128,7 +142,8 @@ def time_jwet(scene, positions, radii, n_steps, dtype, settle_steps=0):
         state = dyn.run(dem, state, grains, mat, dt, settle_steps)
     dt_arr = jnp.asarray(dt, dtype)
     t0 = time.perf_counter()
-    compiled = dyn.run_scan.lower(dem, state, grains, mat, dt_arr, n_steps).compile()
+    loop = full_list_scan if full_list else dyn.run_scan
+    compiled = loop.lower(dem, state, grains, mat, dt_arr, n_steps).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     warm = compiled(state, grains, mat, dt_arr)
@@ -141,6 +156,7 @@ def time_jwet(scene, positions, radii, n_steps, dtype, settle_steps=0):
     _, _, pairs, walls = dyn.contacts_now(dem, out, grains, mat)
     return dict(
         dtype=jnp.dtype(dtype).name,
+        neighbor_list="full (each pair from both sides, dyn.step)" if full_list else "half (each pair once, run_scan)",
         n_grains=int(n),
         n_steps=int(n_steps),
         dt=float(dt),
@@ -165,6 +181,8 @@ def main(argv=None):
     ap.add_argument("--cpu", type=int, default=0, help="the core both codes are pinned to")
     ap.add_argument("--lattice", nargs="*", default=[], help="scenes that use the lattice if no DEM packing is cached")
     ap.add_argument("--no-float32", action="store_true")
+    ap.add_argument("--full-list", action="store_true",
+                    help="also time the full-list step (float64) for the half/full ratio")
     args = ap.parse_args(argv)
 
     lammps_fn = None
@@ -187,6 +205,14 @@ def main(argv=None):
               f"(compile {r64['compile_seconds']:.1f} s, run {r64['run_seconds']:.2f} s, {r64['contacts']} contacts)",
               flush=True)
         row["jwet"] = [r64]
+        if args.full_list:
+            rf, _ = time_jwet(scene, pos, radii, args.steps, jnp.float64, settle, full_list=True)
+            print(f"  jwet float64, full list: {rf['particle_steps_per_second']:.3g} particle-steps/s "
+                  f"(half list / full list {r64['particle_steps_per_cpu_second'] / rf['particle_steps_per_cpu_second']:.2f}"
+                  " in CPU time)", flush=True)
+            row["jwet_full_list"] = rf
+            row["half_over_full_list_cpu_time"] = (r64["particle_steps_per_cpu_second"]
+                                                   / rf["particle_steps_per_cpu_second"])
         if not args.no_float32:
             r32, _ = time_jwet(scene, pos, radii, args.steps, jnp.float32, settle)
             print(f"  jwet float32: {r32['particle_steps_per_second']:.3g} particle-steps/s "

@@ -9,8 +9,12 @@ One step (``fix nve/sphere`` of LAMMPS, half kicks; docs/model.md §R2.2)::
     F_d = F − α |F| sign(v) per degree of freedom          (Cundall local damping)
     v ← v + (Δt/2) F_d/m, ω ← ω + (Δt/2) T_d/I
 
-The forces of a step come from the fused kernel :func:`jwet.grains.kernel.step_forces`
-(same law as :func:`evaluate`, which returns the per-contact dicts for measures).
+The forces of a step come from the fused kernels of :mod:`jwet.grains.kernel` (same law
+as :func:`evaluate`, which returns the per-contact dicts for measures): the jitted loops
+(:func:`run_scan`, :func:`relax_chunk`) compute each pair once on the half list of the
+neighbour list (carried beside the state in the loop, rebuilt with the list); a single
+:func:`step` (and :func:`finish`, which jwet.grains.batch vmaps) uses the full list.
+Both give the same step to rounding (tests/grains/test_half_list.py).
 
 Quasi-static relaxation runs steps until the unbalanced-force ratio (mean |F| over the
 grains divided by the mean contact force) falls below a tolerance, or a step cap.

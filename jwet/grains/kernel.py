@@ -1,4 +1,4 @@
-"""Fused force kernel of one DEM step: contacts, walls, and the per-step checks in one pass.
+"""Fused force kernels of one DEM step: contacts, walls, and the per-step checks.
 
 The contact law is that of :mod:`jwet.grains.contact` and :mod:`jwet.grains.walls`
 (Hertz normal force, incremental Mindlin tangential force with Coulomb slip, torque lever
@@ -10,45 +10,49 @@ R − δ/2 between grains, R − δ/2 at a wall; docs/model.md §R2.1–R2.2)::
 :func:`jwet.grains.dynamics.evaluate` returns every per-contact quantity (dicts over the
 (N, M) slots of the Dense neighbour list) for measures; a time step needs far less: the
 summed force and torque on each grain, the new tangential histories, and four numbers
-for the error bits and the convergence test. This kernel computes only those. The pair
-lanes are the (N, M) slots of the list, the wall lanes (N, 2); one gather of an (N, 9)
-table brings each pair lane its partner's position, velocity, spin·R, radius, 1/m,
-1/m + R²/I and activity; the law (:func:`_law`) runs on both blocks; one variadic
-reduction per block (:func:`_reduce_lanes`) gives the seven per-grain sums and maxima,
-and two short reductions over the grains the four scalars.
+for the error bits and the convergence test. This module computes only those, two ways:
 
-Why this shape (XLA CPU, profiled with benchmarks/dem_step_profile.py, N = 1109): XLA
-fuses the cheap elementwise law into every consumer that reads it and re-evaluates it
-there. With the per-lane results stacked into one (5, M + 2, N) sum (the previous
-layout), that one reduction took 46 % of the step (209 of 455 µs); separate reductions
-are no better (each re-evaluates the law). A single variadic ``lax.reduce`` reads each
-lane once for all seven results; what is left is the law evaluated twice (in the
-reduction and in the history output, 110 + 55 µs), the gather (35 µs) and the square
-roots (45 µs). ``jax.lax.optimization_barrier`` does not help: the CPU pipeline removes
-it before fusion. Step CPU time 455 → 349 µs at N = 1109 (one core, loaded machine;
-against LAMMPS see benchmarks/dem_throughput.py). Two differences from ``evaluate``, in
-rounding only (tests/grains/test_kernel.py):
+* :func:`half_step_forces` (the jitted loops ``run_scan`` and ``relax_chunk``): each pair
+  once, on the P = N M / 2 lanes of the half list of the Dense list
+  (:func:`jwet.grains.neighbors.half_list`, rebuilt with the list); the second grain
+  gets the opposite force and the same scalar history (docs/model.md §R2.2). The
+  per-pair results go back to the (N, M) slots by a gather, where they are summed per
+  grain and the history is written to both slots, so the state keeps the Dense layout
+  that every measure and checkpoint reads.
+* :func:`step_forces` (``dynamics.step``, the batched steps of jwet.grains.batch): the
+  full list, each pair from both sides, on the (N, M) slots.
+
+Both run the law :func:`_law` on the pair lanes and on the wall lanes (N, 2) and gather
+each lane's partner properties (position, velocity, spin·R, radius, 1/m, 1/m + R²/I,
+activity) once.
+
+Why these shapes (XLA CPU, one core, profiled with benchmarks/dem_step_profile.py at
+N = 1109): XLA fuses the cheap elementwise law into every consumer that reads it and
+re-evaluates it there. With the per-lane results stacked into one (5, M + 2, N) sum (the
+first fused kernel), that one reduction took 46 % of the step (209 of 455 µs); separate
+reductions, a gather or a scatter-add of the per-pair results each re-evaluate the law
+per element read (a half list gathered back that way cost 180-240 µs in that one fusion,
+slower than the full list). What XLA does evaluate once per lane is a reduction:
+the full-list kernel sums its seven per-grain results in one variadic ``lax.reduce``;
+the half-list kernel materialises its per-pair results as the outputs of a variadic
+reduction over a padded axis of two (the second entry zero; a reduction over an axis
+of one is simplified away), which the gathers then read. ``jax.lax.optimization_barrier``
+does not help: the CPU pipeline removes it before fusion. For the step times against
+LAMMPS see benchmarks/dem_throughput.py. Differences from ``evaluate``, in rounding only
+(tests/grains/test_kernel.py, tests/grains/test_half_list.py):
 
 * F_n = (4/3) E* a δ in closed form (as LAMMPS ``hertz/material`` writes it) instead of
   the derivative of jax-md's soft-sphere energy (a ``pow`` per slot); n = d · (1/r);
-* the sums over the slots and walls are taken in another order.
+* the sums are taken in another order; on the half list a pair is evaluated once (the
+  full list evaluates it from both sides, equal up to the order of two additions).
 
 The distance r is the correctly rounded √(r²): δ = σ − r cancels, an error of one ulp in
-r is ε σ/δ ≈ 1e-12 relative in δ (r² · rsqrt(r²), tried, failed test_kernel's 1e-12).
-
-The Dense list is a full list (each contact seen from both grains): the force on j of
-the pair (i, j) is computed again in j's row, with exactly the opposite sign (the scalar
-history is the same from both sides, docs/model.md §R2.2), so no scatter is needed. A
-half list (each pair once) would halve the lanes of the law, the gather and the roots
-(about 60 % of the step above), at the price of a scatter or a gather back to the
-grains and of a second pair layout: the state's (N, M) layout is what every measure
-(``evaluate``'s dicts, jwet.analysis, jwet.sensitivity, jwet.grains.mobility) and the
-checkpoints read, so the half layout would live in the step loops only (built from the
-Dense list at each rebuild, carried beside the state). Not done yet.
+r is ε σ/δ ≈ 1e-12 relative in δ (r² · rsqrt(r²) was tried and failed test_kernel's 1e-12).
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -123,20 +127,57 @@ def _law(contact, overlap, nx, ny, reduced, vt, history, lever_radius, inv_n, in
         deep=(overlap > deep_limit).astype(dtype))
 
 
-def _sum_sum_max(acc, new):
-    return tuple(a + b for a, b in zip(acc[:5], new[:5])) + tuple(jnp.maximum(a, b) for a, b in zip(acc[5:], new[5:]))
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def _sums(values, axis):
+    """Σ over ``axis`` of each array in ``values``, in one variadic reduction (one fusion).
+
+    One fusion evaluates the fused law once per lane for all the sums; separate
+    reductions would each re-evaluate it. Differentiable: the sum is linear, and its
+    derivative is taken as separate sums (``lax.reduce`` with a custom computation has
+    no derivative rule).
+    """
+    zero = jnp.zeros((), values[0].dtype)
+    return jax.lax.reduce(tuple(values), (zero,) * len(values),
+                          lambda acc, new: tuple(u + v for u, v in zip(acc, new)), (axis,))
 
 
-def _reduce_lanes(lanes: _Lanes):
+@_sums.defjvp
+def _sums_jvp(axis, primals, tangents):
+    return _sums(primals[0], axis), tuple(jnp.sum(t, axis=axis) for t in tangents[0])
+
+
+def _reduce_lanes(lanes: _Lanes, axis: int = 1):
     """(Σ fx, Σ fy, Σ torque, Σ |F|, Σ contacts, max ω², max deep) over the lanes, per grain.
 
-    One variadic reduction, so that the law is evaluated once per lane for all seven
-    (separate reductions each re-evaluate the fused law on CPU). Max of ω² and of the
-    0/1 depth flag start from 0 (both are non-negative).
+    The five sums in one variadic reduction (:func:`_sums`); the two maxima (of
+    non-negative quantities, so from 0) apart.
     """
-    ops = (lanes.fx, lanes.fy, lanes.torque, lanes.fnorm, lanes.contact, lanes.w2, lanes.deep)
-    zero = jnp.zeros((), lanes.fx.dtype)
-    return jax.lax.reduce(ops, (zero,) * 7, _sum_sum_max, (1,))
+    sums = _sums((lanes.fx, lanes.fy, lanes.torque, lanes.fnorm, lanes.contact), axis)
+    return (*sums, jnp.max(lanes.w2, axis=axis, initial=0.0), jnp.max(lanes.deep, axis=axis, initial=0.0))
+
+
+def _wall_lanes(x, y, vx, vy, spin_r, radius, active, inv_mass, inv_t, wall_history, inner_radius, outer_radius,
+                effective_young, effective_shear, friction, dt) -> _Lanes:
+    """The law on the wall lanes (N, 2): inner wall (convex, s = −1), outer wall (concave, s = +1).
+
+    δ = R + s |x| − s R_w (R_in + R − |x|, |x| + R − R_out), normal s x/|x| from the grain
+    to the wall, R* = R R_w / (R_w − s R); a wall does not move (walls.py, docs/model.md §R2.1).
+    """
+    dtype = x.dtype
+    x, y, vx, vy, spin_r, radius, inv_mass, inv_t = (c[:, None] for c in (x, y, vx, vy, spin_r, radius, inv_mass,
+                                                                          inv_t))
+    sign = jnp.asarray([-1.0, 1.0], dtype)
+    wall_r = jnp.asarray([inner_radius, outer_radius], dtype)
+    dist2 = x * x + y * y
+    has_dist = dist2 > 0
+    dist = jnp.sqrt(jnp.where(has_dist, dist2, 1.0))
+    overlap = radius + sign * dist - sign * wall_r
+    contact = active[:, None] & has_dist & (overlap > 0)
+    inv_d = sign / dist
+    nx, ny = x * inv_d, y * inv_d
+    vt = vx * (-ny) + vy * nx + spin_r
+    return _law(contact, overlap, nx, ny, radius * wall_r / (wall_r - sign * radius), vt, wall_history, radius,
+                inv_mass, inv_t, 0.5 * radius, effective_young, effective_shear, friction, dt)
 
 
 def step_forces(position, velocity, spin, pair_history, wall_history, idx, radius, active, inv_mass,
@@ -149,11 +190,10 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
       active: (N,) bool; pair_history: (N, M) and idx: (N, M) of the Dense list (idx = N
       marks an empty slot); wall_history: (N, 2), inner wall first.
 
-    Layout: the pair lanes are (M, N) and the wall lanes (2, N), grain index last;
-    everything a pair lane needs from its partner comes from one gather of a (9, N)
-    table. The per-lane results are materialised once (an optimisation barrier: without
-    it XLA re-evaluates the whole law inside each reduction that reads it) and reduced
-    over the lanes to per-grain sums, then over the grains to the four scalars.
+    Layout: the pair lanes are the (N, M) slots and the wall lanes (N, 2); everything a
+    pair lane needs from its partner comes from one gather of an (N, 9) table; one
+    variadic reduction per block sums the per-lane results per grain (the law evaluated
+    once per lane for all seven results), two short reductions give the four scalars.
     """
     n, m_slots = idx.shape
     dtype = position.dtype
@@ -162,42 +202,29 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
     inv_t = inv_mass + inv_rot_mass
     spin_r = spin * radius
 
-    # --- pair lanes (M, N): one gather of the partners' properties
+    # --- pair lanes (N, M): one gather of the partners' properties
     table = jnp.stack([x, y, vx, vy, spin_r, radius, inv_mass, inv_t, active.astype(dtype)], axis=1)
     slot = idx
     partner = jnp.moveaxis(table[jnp.minimum(slot, n - 1)], -1, 0)   # (9, N, M)
-    x, y, vx, vy, spin_r, radius, inv_mass, inv_t = (c[:, None] for c in (x, y, vx, vy, spin_r, radius, inv_mass, inv_t))
-    act = active[:, None]
-    dx = partner[0] - x
-    dy = partner[1] - y
+    xc, yc, vxc, vyc, src, radc, imc, itc = (c[:, None] for c in (x, y, vx, vy, spin_r, radius, inv_mass, inv_t))
+    dx = partner[0] - xc
+    dy = partner[1] - yc
     r2 = dx * dx + dy * dy
     positive = r2 > 0
     r = jnp.sqrt(jnp.where(positive, r2, 1.0))
     rj = partner[5]
-    sigma = radius + rj
-    p_contact = (slot < n) & act & (partner[8] > 0) & positive & (sigma - r > 0)
+    sigma = radc + rj
+    p_contact = (slot < n) & active[:, None] & (partner[8] > 0) & positive & (sigma - r > 0)
     inv_r = 1.0 / r                                                   # one divide for both components
     nx, ny = dx * inv_r, dy * inv_r
     # t = (−n_y, n_x); v_t = (v_i − v_j)·t + ω_i R_i + ω_j R_j
-    vt = (vx - partner[2]) * (-ny) + (vy - partner[3]) * nx + spin_r + partner[4]
-    pairs = _law(p_contact, sigma - r, nx, ny, radius * rj / jnp.where(sigma > 0, sigma, 1.0), vt,
-                 pair_history, radius, inv_mass + partner[6], inv_t + partner[7],
-                 0.5 * jnp.minimum(radius, rj), effective_young, effective_shear, friction, dt)
+    vt = (vxc - partner[2]) * (-ny) + (vyc - partner[3]) * nx + src + partner[4]
+    pairs = _law(p_contact, sigma - r, nx, ny, radc * rj / jnp.where(sigma > 0, sigma, 1.0), vt,
+                 pair_history, radc, imc + partner[6], itc + partner[7],
+                 0.5 * jnp.minimum(radc, rj), effective_young, effective_shear, friction, dt)
 
-    # --- wall lanes (2, N): inner (convex, s = −1) and outer (concave, s = +1); a wall does not move
-    sign = jnp.asarray([-1.0, 1.0], dtype)
-    wall_r = jnp.asarray([inner_radius, outer_radius], dtype)
-    dist2 = x * x + y * y
-    has_dist = dist2 > 0
-    dist = jnp.sqrt(jnp.where(has_dist, dist2, 1.0))
-    w_overlap = radius + sign * dist - sign * wall_r                  # R_in + R − |x|,  |x| + R − R_out
-    w_contact = act & has_dist & (w_overlap > 0)
-    inv_d = sign / dist
-    wnx, wny = x * inv_d, y * inv_d
-    wvt = vx * (-wny) + vy * wnx + spin_r
-    walls = _law(w_contact, w_overlap, wnx, wny, radius * wall_r / (wall_r - sign * radius), wvt,
-                 wall_history, radius, inv_mass, inv_t, 0.5 * radius,
-                 effective_young, effective_shear, friction, dt)
+    walls = _wall_lanes(x, y, vx, vy, spin_r, radius, active, inv_mass, inv_t, wall_history, inner_radius,
+                        outer_radius, effective_young, effective_shear, friction, dt)
 
     fx, fy, tq, fnorm, count, w2, deep = (p + w for p, w in zip(_reduce_lanes(pairs), _reduce_lanes(walls)))
     force = jnp.stack([fx, fy], axis=1)
@@ -213,10 +240,6 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
     return StepForces(force=force, torque=tq, pair_history=pairs.history, wall_history=walls.history,
                       w2_max=maxima[0], too_deep=maxima[1] > 0,
                       contact_force_sum=totals[0], n_contacts=totals[1])
-
-
-def _sum_sum_sum_max(acc, new):
-    return (acc[0] + new[0], acc[1] + new[1], jnp.maximum(acc[2], new[2]), jnp.maximum(acc[3], new[3]))
 
 
 def half_step_forces(position, velocity, spin, pair_history, wall_history, half, radius, active, inv_mass,
@@ -261,8 +284,6 @@ def half_step_forces(position, velocity, spin, pair_history, wall_history, half,
                  ri, gi[6] + gj[6], gi[7] + gj[7], 0.5 * jnp.minimum(ri, rj),
                  effective_young, effective_shear, friction, dt)
     torque_second = (rj - 0.5 * jnp.where(contact, sigma - r, 0.0)) * pairs.history
-    p_totals = jax.lax.reduce((pairs.fnorm, pairs.contact, pairs.w2, pairs.deep), (jnp.zeros((), dtype),) * 4,
-                              _sum_sum_sum_max, (0,))
 
     # --- materialise the per-pair results once: a variadic reduction over a padded axis of
     # two (the second entry zero) is one fusion that evaluates the law once per lane;
@@ -270,10 +291,10 @@ def half_step_forces(position, velocity, spin, pair_history, wall_history, half,
     def pad(v):
         return jnp.stack([v, jnp.zeros_like(v)], axis=1)
 
-    zero = jnp.zeros((), dtype)
-    fx, fy, tq1, tq2, ft = jax.lax.reduce(
-        tuple(pad(v) for v in (pairs.fx, pairs.fy, pairs.torque, torque_second, pairs.history)), (zero,) * 5,
-        lambda a, b: tuple(u + v for u, v in zip(a, b)), (1,))
+    per_pair = (pairs.fx, pairs.fy, pairs.torque, torque_second, pairs.history, pairs.fnorm, pairs.contact,
+                pairs.w2, pairs.deep)
+    fx, fy, tq1, tq2, ft, fnorm, count, w2, deep = _sums(tuple(pad(v) for v in per_pair), 1)
+    p_totals = (jnp.sum(fnorm), jnp.sum(count), jnp.max(w2, initial=0.0), jnp.max(deep, initial=0.0))
     # --- back to the slots (N, M) by a gather (lane P is an empty lane), summed per grain
     def back(v):
         return v.at[half.lane].get(mode="fill", fill_value=0)
@@ -283,23 +304,10 @@ def half_step_forces(position, velocity, spin, pair_history, wall_history, half,
     slot_fy = sign * back(fy)
     slot_tq = jnp.where(half.sign > 0, back(tq1), back(tq2))
     new_history = back(ft)
-    sfx, sfy, stq = jax.lax.reduce((slot_fx, slot_fy, slot_tq), (zero,) * 3,
-                                   lambda a, b: tuple(u + v for u, v in zip(a, b)), (1,))
+    sfx, sfy, stq = _sums((slot_fx, slot_fy, slot_tq), 1)
 
-    # --- wall lanes (N, 2), as in step_forces
-    xc, yc, vxc, vyc, src, radc, imc, itc = (c[:, None] for c in (x, y, vx, vy, spin_r, radius, inv_mass, inv_t))
-    sign_w = jnp.asarray([-1.0, 1.0], dtype)
-    wall_r = jnp.asarray([inner_radius, outer_radius], dtype)
-    dist2 = xc * xc + yc * yc
-    has_dist = dist2 > 0
-    dist = jnp.sqrt(jnp.where(has_dist, dist2, 1.0))
-    w_overlap = radc + sign_w * dist - sign_w * wall_r
-    w_contact = active[:, None] & has_dist & (w_overlap > 0)
-    inv_d = sign_w / dist
-    wnx, wny = xc * inv_d, yc * inv_d
-    wvt = vxc * (-wny) + vyc * wnx + src
-    walls = _law(w_contact, w_overlap, wnx, wny, radc * wall_r / (wall_r - sign_w * radc), wvt,
-                 wall_history, radc, imc, itc, 0.5 * radc, effective_young, effective_shear, friction, dt)
+    walls = _wall_lanes(x, y, vx, vy, spin_r, radius, active, inv_mass, inv_t, wall_history, inner_radius,
+                        outer_radius, effective_young, effective_shear, friction, dt)
     wfx, wfy, wtq, wfnorm, wcount, ww2, wdeep = _reduce_lanes(walls)
 
     force = jnp.stack([sfx + wfx, sfy + wfy], axis=1)

@@ -193,9 +193,9 @@ def half_list(idx, n_grains: int) -> HalfList:
     rows = jnp.arange(n, dtype=idx.dtype)[:, None]
     owner = (idx < n_grains) & (idx > rows)
     j = jnp.minimum(idx, n - 1)
-    mirror = jnp.argmax(idx[j] == rows[:, :, None], axis=-1)            # slot of i in j's row
+    mirror = jnp.argmax(idx[j] == rows[:, :, None], axis=-1).astype(idx.dtype)   # slot of i in j's row
     flat_owner = owner.ravel()
-    where = jnp.where(flat_owner, jnp.cumsum(flat_owner) - 1, p_cap)      # lane of each owner slot
+    where = jnp.where(flat_owner, jnp.cumsum(flat_owner) - 1, p_cap).astype(idx.dtype)   # lane of each owner slot
     flat = jnp.arange(n * m, dtype=idx.dtype)
     first = jnp.full((p_cap + 1,), n, idx.dtype).at[where].set(jnp.broadcast_to(rows, (n, m)).ravel())[:p_cap]
     second = jnp.full((p_cap + 1,), n, idx.dtype).at[where].set(idx.ravel())[:p_cap]
