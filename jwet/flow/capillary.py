@@ -100,15 +100,29 @@ KAPPA_CAP = 1e6
 #: barycentric coordinate inside the triangle, existence of the arc (H² relative to 4d²).
 ARC_TOL = 1e-9
 TRIANGLE_TOL = 1e-9
+#: An arc within this fraction of |κ_burst| (|κ_min|) of an end of its family is taken at
+#: that end, H = 0 (:func:`_height2`); 1e-11 is 10⁵ ulps, and 1/100 of END_OFFSET.
+END_SNAP = 1e-11
 
 
 # --------------------------------------------------------------------------------------
 # guarded primitives (double-where: the unused branch never sees a bad argument)
 
 
+#: Smallest positive normal float64: the inner guard of :func:`_sqrt`.
+_TINY = float(np.finfo(np.float64).tiny)
+
+
 def _sqrt(x):
-    pos = x > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+    """√x for x > 0, else 0, with finite gradients everywhere.
+
+    Not the double-``where`` √(where(x > 0, x, 1)): XLA may copy the predicate x > 0 into
+    two fusions that round x differently (contracted multiply-adds), and where the two
+    copies disagree (x within round-off of 0: the degenerate arcs at κ_burst, H² ≈ 0) the
+    guard value leaked through as √1 = 1 m (docs/capillary.md, "Compile-path independence").
+    The inner guard max(x, tiny) leaks at most √tiny ≈ 1e-154.
+    """
+    return jnp.where(x > 0, jnp.sqrt(jnp.maximum(x, _TINY)), 0.0)
 
 
 def _div(a, b, fill=0.0):
@@ -228,18 +242,43 @@ class _Arc(NamedTuple):
     hand: jax.Array  # e × n = ±1: +1 when n is e turned anticlockwise
 
 
-def _arc(ci, ri, cj, rj, fr: _Frame, kap, c, s, theta):
+def _height2(d, ri, rj, kap, c, lims, nu_i, si2):
+    """H² = 4d²S_i² − N_i², in the factored form H² = a (κ_b − κ)(κ − κ_min) for open throats.
+
+    H² is a quadratic in κ whose roots are the ends of the family (H = 0: the centre on the
+    line of centres, eq. (2) times 4d²), with leading coefficient −a,
+    a = N_i'² − 4d²R_i² = (d + R_i + R_j)(d + R_i − R_j)(d − R_i + R_j)(d − R_i − R_j) > 0
+    (N_i' = d² + R_i² − R_j²). The direct difference cancels to round-off near the ends and
+    √H² turns ε into √ε (1e-8 relative wobbles of the arc at κ_burst, depending on the
+    compilation); the factored form is accurate to a few ulps of each factor. Within
+    ``END_SNAP`` (relative) of an end, H = 0 exactly: a threshold κ_t = κ_burst recomputed
+    in another program lands ±1 ulp off the end, where √(a·ulp·range) would again be ~1e-8
+    of the arc's scale. Touching grains (a ≤ 0) or a missing root keep the direct form.
+    """
+    kb, km = lims
+    direct = 4.0 * d * d * si2 - nu_i * nu_i
+    a = (d + ri + rj) * (d + ri - rj) * (d - ri + rj) * (d - ri - rj)
+    fact = a * (kb - kap) * (kap - km)
+    usable = (a > 0) & jnp.isfinite(kb) & jnp.isfinite(km)
+    at_end = (jnp.abs(kb - kap) <= END_SNAP * jnp.abs(kb)) | (jnp.abs(kap - km) <= END_SNAP * jnp.abs(km))
+    return jnp.where(usable, jnp.where(at_end, 0.0, fact), direct)
+
+
+def _arc(ci, ri, cj, rj, fr: _Frame, kap, c, s, theta, lims=None):
     """The meniscus arc at curvature κ, regular through κ = 0 (see the module docstring).
 
     β = A − B with cos A = (κR − cos θ)/S, sin A = sin θ/S, cos B = N/(2dS), sin B = H/(2dS),
     S² = 1 − 2κR cos θ + κ²R²: cos β and sin β are algebraic (no atan2 on the hot path).
+    ``lims`` = (κ_burst, κ_min) of the throat (:func:`_burst_pair`), computed when None.
     """
     d = fr.d
+    if lims is None:
+        lims = _burst_pair(d, ri, rj, c)
     nu_i = kap * (d * d + ri * ri - rj * rj) - 2.0 * c * (ri - rj)
     nu_j = kap * (d * d + rj * rj - ri * ri) - 2.0 * c * (rj - ri)
     si2 = 1.0 - 2.0 * kap * ri * c + (kap * ri) ** 2
     sj2 = 1.0 - 2.0 * kap * rj * c + (kap * rj) ** 2
-    h2 = 4.0 * d * d * si2 - nu_i * nu_i
+    h2 = _height2(d, ri, rj, kap, c, lims, nu_i, si2)
     hh = _sqrt(h2)
 
     def cos_sin(kr, nu, s2):
@@ -494,7 +533,7 @@ def _touch_fns(ci, ri, cj, rj, ck, rk, c, s, th, in_pore_only):
     ok = fr.ok & (lo < hi) & (_cross(cj - ci, ck - ci) != 0) & (rk > 0)
 
     def geometry(kap):
-        arc = _arc(ci, ri, cj, rj, fr, kap, c, s, th)
+        arc = _arc(ci, ri, cj, rj, fr, kap, c, s, th, (kb, km))
         m = kap * (arc.pi - ck) + arc.nrm  # κ(o − c_k)
         mn = _sqrt(_dot(m, m))
         ms = jnp.where(mn > 0, mn, 1.0)
@@ -570,8 +609,8 @@ def _overlap_fns(ci, ri, cj, rj, ck, rk, c, s, th, in_pore_only):
     ang_j = _atan2(jnp.abs(_cross(uj, vj)), _dot(uj, vj))
 
     def geometry(kap):
-        a1 = _arc(ci, ri, cj, rj, f1, kap, c, s, th)
-        a2 = _arc(cj, rj, ck, rk, f2, kap, c, s, th)
+        a1 = _arc(ci, ri, cj, rj, f1, kap, c, s, th, (kb1, km1))
+        a2 = _arc(cj, rj, ck, rk, f2, kap, c, s, th, (kb2, km2))
         m = kap * (a1.pi - a2.pi) + a1.nrm - a2.nrm  # κ(o₁ − o₂)
         # equal circles meet on their radical line q·m = ρ
         rho = 0.5 * (kap * (_dot(a1.pi, a1.pi) - _dot(a2.pi, a2.pi))) \

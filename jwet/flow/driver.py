@@ -143,25 +143,21 @@ def run_interface(net: fi.FlowNetwork, fluid: fi.FluidProperties, options: fi.Fl
 
 
 def member_tables(net: fi.FlowNetwork, fluids: fi.FluidProperties, options: fi.FlowOptions) -> fi.PoreTables:
-    """The capillary tables of stacked members, one member at a time (``lax.map``), padded
-    to at least two members so that one run and a batch use the same compiled code.
+    """The capillary tables of stacked members (a leading member axis on every leaf of
+    ``fluids``), one ``vmap`` of :func:`~jwet.flow.interface.pore_tables` over the members.
 
-    Why not vmap, nor a plain call for one run: the threshold and capacitor-volume search
-    is sensitive to rounding for a few (pore, set) entries (touch onsets, arcs at their
-    existence limit), and differently compiled versions of it (vmap over θ, a standalone
-    jit, a scan body) returned different values for 4–360 of 3300 entries on the tiny
-    scene (tests/flow/test_interface.py, strict xfail). Using one compiled body everywhere
-    makes batched runs equal sequential ones; the sensitivity itself is an open issue.
+    The tables do not depend on how they are compiled (standalone ``jit``, ``vmap`` over θ,
+    ``lax.map``: every entry agrees to 1e-12 relative, tests/flow/test_interface.py,
+    ``test_threshold_table_vmap_over_theta`` and ``test_capacitor_volume_vmap_over_theta``),
+    so a batch of members equals the members run one by one (docs/capillary.md,
+    "Compile-path independence").
     """
-    n = int(np.shape(fluids.contact_angle)[0])
-    padded = fluids if n >= 2 else jax.tree.map(lambda a: jax.numpy.concatenate([a, a]), fluids)
-    out = _member_tables_jit(net, padded, options)
-    return jax.tree.map(lambda a: a[:n], out)
+    return _member_tables_jit(net, fluids, options)
 
 
 @functools.partial(jax.jit, static_argnames=("options",))
 def _member_tables_jit(net, fluids, options):
-    return jax.lax.map(lambda f: fi.pore_tables(net, f, options), fluids)
+    return jax.vmap(lambda f: fi.pore_tables(net, f, options))(fluids)
 
 
 def stack_fluids(fluids) -> fi.FluidProperties:

@@ -329,6 +329,42 @@ def test_segment_area_and_capacitor():
     assert float(v) == pytest.approx(h * np.pi * w**2 / 8, rel=1e-7)
 
 
+#: Pore 38 of the tiny DEM pack at φ0 = 0.68 (seed 7), SI units, gap h = 330 µm: at 46° its
+#: set {throat 1} bursts at κ = 4040 1/m. The jitted capacitor volume there once came out
+#: 3.98e-13 m³ instead of 9.33e-12 m³ (a guard value of √ leaking at H² ≈ 0: docs/capillary.md,
+#: "Compile-path independence").
+PORE_38 = (np.array([[0.0009159263691590231, 0.00017911065111502335],
+                     [0.0013859756862837187, 0.0002833441562520011],
+                     [0.0009497984148217593, 0.0005369558733851459]]),
+           np.array([0.00014522070037730966, 0.00015242441388728348, 0.00015015682117057634]), 46.0, 330e-6)
+
+
+def test_capacitor_volume_at_burst_compile_paths():
+    """v_c of PORE_38 at its burst curvature and 1 ulp either side: the same from eager code,
+    a jit returning v_c alone (the program that leaked), a batch of 8 and a vmap over θ, to
+    1e-12 relative (rounding of different fusions; at κ_burst ∂v/∂κ is infinite, so this also
+    checks that the arc is taken at the end of its family exactly); and equal to h × the
+    shoelace area of the brute-force arc at κ_b(1 − 1e-10): 1e-4, the √(1e-10) ≈ 1e-5 of the
+    square-root approach to the burst plus the sampling of the arc (20001 points, ~1e-8)."""
+    tri, rads, th, h = PORE_38
+    men = np.array([False, True, False])
+    kb = float(cap.burst_curvature(np.hypot(*(tri[0] - tri[2])), rads[2], rads[0], th))
+    one = jax.jit(cap.capacitor_volume)
+    many = jax.jit(cap.capacitor_volume)
+    over_theta = jax.jit(jax.vmap(lambda t, k: cap.capacitor_volume(tri, rads, t, men, k, h), in_axes=(0, None)))
+    for k in (kb, np.nextafter(kb, 0.0), np.nextafter(kb, np.inf)):
+        ref = float(cap.capacitor_volume(tri, rads, th, men, k, h))
+        got = [float(one(tri, rads, th, men, k, h)),
+               *np.asarray(many(np.broadcast_to(tri, (8, 3, 2)), np.broadcast_to(rads, (8, 3)), th,
+                                np.broadcast_to(men, (8, 3)), k, h)),
+               float(over_theta(np.array([th, 120.0]), k)[0])]
+        np.testing.assert_allclose(got, ref, rtol=1e-12)
+    pts = brute_arc(tri[2], rads[2], tri[0], rads[0], tri[1], kb * (1 - 1e-10), np.radians(th), npts=20001)[0]
+    x, y = pts[:, 0], pts[:, 1]
+    shoelace = abs(0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    assert ref == pytest.approx(h * shoelace, rel=1e-4)
+
+
 # --------------------------------------------------------------------------------------
 # the false overlap of docs/capillary.md, the “inside the defending pore” rule
 

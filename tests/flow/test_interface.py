@@ -251,8 +251,8 @@ def test_vmap_equals_sequential_drainage(batch, ca05):
 def test_vmap_equals_sequential_imbibition(batch, ca05):
     """Lane 46° equals run_interface(46°). This once failed (233 vs 263 events): the cause was
     not the solve but the capillary tables, which under a vmap over θ gave other touch onsets
-    for 4 of 3300 (pore, set) entries; run_interface_batch now builds them member by member
-    (lax.map). Same tolerance as at 140° (CG round-off only)."""
+    for 4 of 3300 (pore, set) entries; they no longer depend on the compilation and
+    run_interface_batch vmaps them. Same tolerance as at 140° (CG round-off only)."""
     b, s = batch[1], ca05[46.0]
     np.testing.assert_array_equal(b.event_pore, s.event_pore)
     np.testing.assert_allclose(b.inlet_pressure, s.inlet_pressure, rtol=1e-6)
@@ -261,8 +261,8 @@ def test_vmap_equals_sequential_imbibition(batch, ca05):
 @pytest.fixture(scope="module")
 def compiled_tables(nets):
     """The tables of the tiny 0.68 network at 46° (imbibition, where touches crowd against the
-    receding limit κ_min) and 120°, compiled three ways: standalone jit, vmap over θ, lax.map
-    over θ (driver.member_tables). Returns the pairs of tables that must agree."""
+    receding limit κ_min) and 120°, compiled three ways: standalone jit, vmap over θ
+    (driver.member_tables), lax.map over θ. Returns the pairs of tables that must agree."""
     net, _, pk = nets[0.68]
     fl = fi.paper_fluids(46.0, 1e-10)
     one = fi.pore_tables(net, fl, DEFAULT)
@@ -299,17 +299,24 @@ def test_threshold_table_vmap_over_theta(compiled_tables):
         np.testing.assert_array_equal(np.asarray(x.kind), np.asarray(y.kind))
 
 
-@pytest.mark.xfail(strict=True, reason="capacitor volumes of 2 of 3304 entries depend on the compile path though their κ "
-                   "agree (46°, standalone jit vs vmap: pore 38 set 2 at κ = 4040 1/m, 7.9e-13 vs 7.9e-12 m³, "
-                   "0.45 of the pore volume; pore 78 set 2, 1.2e-12 vs 4.0e-12 m³): issue 16 item 3, open")
 def test_capacitor_volume_vmap_over_theta(compiled_tables):
-    """v_c(κ) carries κ's error, Δv ≈ (∂v/∂κ)Δκ: with κ equal to 1e-12 of its scale, the
-    capacitor volumes must agree to 1e-12 relative plus 1e-11 of the pore volume."""
+    """Every capacitor volume agrees to 1e-12 relative across the compile paths (zeros
+    exactly): v_c carries κ's rounding, Δv ≈ (∂v/∂κ)Δκ, and at a burst threshold (the arc at
+    the end of its family, where ∂v/∂κ is infinite) the arc is taken at that end exactly.
+
+    Once this failed (strict xfail): 2 of 3304 entries, e.g. pore 38 set 2 at its burst
+    κ = 4040 1/m, 3.98e-13 m³ standalone against 9.33e-12 m³ (the right value) under vmap.
+    At κ_burst the arc is degenerate (H² = 0 up to round-off); XLA had copied the predicate
+    H² > 0 of the guarded square root into two fusions that rounded H² differently, and the
+    guard value leaked: H = √1 = 1 m. Fixed by a leak-free guard and the factored H²
+    (docs/capillary.md, "Compile-path independence")."""
     net, pairs = compiled_tables
-    vol = np.asarray(net.pore_volume)[:, None]
     for x, y in pairs:
-        dv = np.abs(np.asarray(x.capacitor_volume) - np.asarray(y.capacitor_volume))
-        assert np.all(dv <= 1e-12 * np.abs(np.asarray(x.capacitor_volume)) + 1e-11 * vol)
+        vx, vy = np.asarray(x.capacitor_volume), np.asarray(y.capacitor_volume)
+        dv = np.abs(vx - vy)
+        rel = dv[vx != 0] / np.abs(vx[vx != 0])
+        print("capacitor volumes: max relative difference", rel.max(), "entries", vx.size)
+        assert np.all(dv <= 1e-12 * np.abs(vx))
 
 
 # --------------------------------------------------------------------------------------
