@@ -1,6 +1,6 @@
 """Benchmark: the capillary tables (``jwet.flow.interface.pore_tables``), per pore row and compile.
 
-    python benchmarks/flow_tables.py [--rows 2048] [--repeat 5] [--peer-root /work/main]
+    python benchmarks/flow_tables.py [--rows 2048] [--repeat 5] [--peer-root /work/main] [--whole]
 
 Network: the paper's cell (R_out 13.25 mm) at φ0 = 0.84, 13 238 pores, on the geometric
 packing of benchmarks/flow_solve.py (random sequential addition, seed 0; same /tmp cache).
@@ -11,9 +11,10 @@ runs in its own fresh Python process (``PYTHONPATH`` = its checkout): the time o
 the median of ``--repeat`` calls of the compiled table; per row = that median / rows. The
 peer is the same function of the checkout ``--peer-root`` (the code before this change,
 ``main``), run in the same session right after, so the two see the same machine load; the
-ratio is quoted. Also: the whole 13 238-pore table with this checkout, and the agreement of
-the two versions' κ_t on the common rows (max relative difference over finite entries,
-and the entries whose finiteness differs).
+ratio is quoted. Side by side in one process, interleaved: ``pore_events`` (the threshold
+part) of both versions on the same rows. Agreement of the two versions' tables on the
+common rows: κ_t, kinds, capacitor volumes (max relative difference, counts above 1e-12
+and 1e-6). ``--whole``: also the whole 13 238-pore table with this checkout.
 
 Writes benchmarks/results/flow_tables.json.
 """
@@ -96,17 +97,18 @@ def child(rows: int, repeat: int, out: str, whole: bool):
         med = statistics.median(times)
         res[name] = {"n_rows": n, "lower_s": t_low, "compile_s": t_comp, "first_call_s": t_first,
                      "run_s": times, "median_run_s": med, "us_per_row": 1e6 * med / n}
-        kappas[name] = np.asarray(tab.kappa)
-    np.save(out + ".npy", kappas["rows"])
+        kappas[name] = tab
+    np.savez(out + ".npz", kappa=np.asarray(kappas["rows"].kappa), kind=np.asarray(kappas["rows"].kind),
+             capacitor_volume=np.asarray(kappas["rows"].capacitor_volume))
     with open(out, "w") as f:
         json.dump(res, f)
 
 
 def side_by_side(rows: int, repeat: int, peer_root: str):
-    """In this process, interleaved: the threshold part of the table, this checkout's
-    ``pore_events`` + ``select_threshold`` against the peer's ``pore_threshold`` on the
-    (rows, 8) broadcast meniscus sets (what its ``threshold_table`` evaluated), same
-    inputs; medians and their ratio, and the agreement of κ_t."""
+    """In this process, interleaved: the threshold part of the table (``pore_events``, the
+    9 candidate events of each pore), this checkout's against the peer's, same inputs;
+    compile + first call of each, medians of ``repeat`` calls and their ratio, and the
+    agreement of the events (max relative difference over finite entries)."""
     import importlib.util
 
     jax = _x64()
@@ -123,36 +125,24 @@ def side_by_side(rows: int, repeat: int, peer_root: str):
     inv = net.invasion
     cen, rad = jnp.asarray(inv.centres[:rows]), jnp.asarray(inv.radii[:rows])
     closed = np.asarray(inv.closed[:rows])
-    bits = np.array([[(s >> m) & 1 for m in range(3)] for s in range(8)], bool)
-    men = jnp.asarray(bits[None] & ~closed[:, None, :])
     use = jnp.asarray(np.asarray(inv.pore_mask[:rows]) & ~closed.all(1))
     theta = jnp.float64(46.0)
-
-    @jax.jit
-    def new(cen, rad, theta, men, use):
-        ev = cap.pore_events(cen, rad, theta, use)
-        return cap.select_threshold(cap.PoreEvents(*(e[:, None] for e in ev)), men).kappa
-
-    @jax.jit
-    def old(cen, rad, theta, men):
-        p = cen.shape[0]
-        return peer_cap.pore_threshold(jnp.broadcast_to(cen[:, None], (p, 8, 3, 2)),
-                                       jnp.broadcast_to(rad[:, None], (p, 8, 3)), theta, men).kappa
-
+    new = jax.jit(lambda c, r, t, u: jnp.stack(cap.pore_events(c, r, t, u)))
+    old = jax.jit(lambda c, r, t, u: jnp.stack(peer_cap.pore_events(c, r, t, u)))
     out = {}
     t = time.perf_counter()
-    k_new = np.asarray(new(cen, rad, theta, men, use))
+    k_new = np.asarray(new(cen, rad, theta, use))
     out["this_compile_and_first_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    k_old = np.asarray(old(cen, rad, theta, men))
+    k_old = np.asarray(old(cen, rad, theta, use))
     out["peer_compile_and_first_s"] = time.perf_counter() - t
     tn, to = [], []
     for _ in range(repeat):
         t = time.perf_counter()
-        jax.block_until_ready(new(cen, rad, theta, men, use))
+        jax.block_until_ready(new(cen, rad, theta, use))
         tn.append(time.perf_counter() - t)
         t = time.perf_counter()
-        jax.block_until_ready(old(cen, rad, theta, men))
+        jax.block_until_ready(old(cen, rad, theta, use))
         to.append(time.perf_counter() - t)
     fin = np.isfinite(k_new) & np.isfinite(k_old)
     rel = np.abs(k_new - k_old)[fin] / np.abs(k_old[fin])
@@ -160,10 +150,32 @@ def side_by_side(rows: int, repeat: int, peer_root: str):
                 "this_us_per_row": 1e6 * statistics.median(tn) / rows,
                 "peer_us_per_row": 1e6 * statistics.median(to) / rows,
                 "ratio_peer_over_this": statistics.median(to) / statistics.median(tn),
-                "kappa_max_rel_diff": float(rel.max()) if rel.size else 0.0,
-                "kappa_n_rel_above_1e-12": int(np.sum(rel > 1e-12)),
-                "kappa_n_finiteness_differs": int(np.sum(np.isfinite(k_new) != np.isfinite(k_old)))})
+                "events_max_rel_diff": float(rel.max()) if rel.size else 0.0,
+                "events_n_rel_above_1e-12": int(np.sum(rel > 1e-12)),
+                "events_n_finiteness_differs": int(np.sum(np.isfinite(k_new) != np.isfinite(k_old)))})
     return out
+
+
+def agreement(a, b):
+    """This checkout's table rows against the peer's: κ_t, kinds and capacitor volumes."""
+    import numpy as np
+
+    ka, kb = a["kappa"], b["kappa"]
+    fin = np.isfinite(ka) & np.isfinite(kb)
+    rel_k = np.abs(ka - kb)[fin] / np.maximum(np.abs(kb[fin]), 1e-300)
+    va, vb = a["capacitor_volume"], b["capacitor_volume"]
+    nz = vb != 0
+    rel_v = np.abs(va - vb)[nz] / np.abs(vb[nz])
+    return {"n_entries": int(ka.size),
+            "kappa_max_rel_diff_finite": float(rel_k.max()) if rel_k.size else 0.0,
+            "kappa_n_rel_above_1e-12": int(np.sum(rel_k > 1e-12)),
+            "kappa_n_rel_above_1e-6": int(np.sum(rel_k > 1e-6)),
+            "kappa_n_finiteness_differs": int(np.sum(np.isfinite(ka) != np.isfinite(kb))),
+            "kind_n_differs": int(np.sum(a["kind"] != b["kind"])),
+            "vc_max_rel_diff": float(rel_v.max()) if rel_v.size else 0.0,
+            "vc_n_rel_above_1e-12": int(np.sum(rel_v > 1e-12)),
+            "vc_n_rel_above_1e-6": int(np.sum(rel_v > 1e-6)),
+            "vc_n_zero_differs": int(np.sum((va == 0) != (vb == 0)))}
 
 
 def run_child(root: str, rows: int, repeat: int, tag: str, whole: bool):
@@ -179,7 +191,7 @@ def run_child(root: str, rows: int, repeat: int, tag: str, whole: bool):
     res["root"] = root
     import numpy as np
 
-    return res, np.load(out + ".npy")
+    return res, dict(np.load(out + ".npz"))
 
 
 def main():
@@ -200,10 +212,8 @@ def main():
     build_network()
     load = os.getloadavg()
     sbs = side_by_side(args.rows, args.repeat, args.peer_root)
-    this, k_this = run_child(str(ROOT), args.rows, args.repeat, "this", True)
+    this, k_this = run_child(str(ROOT), args.rows, args.repeat, "this", args.whole)
     peer, k_peer = run_child(args.peer_root, args.rows, args.repeat, "peer", False)
-    fin = np.isfinite(k_this) & np.isfinite(k_peer)
-    rel = np.abs(k_this - k_peer)[fin] / np.maximum(np.abs(k_peer[fin]), 1e-300)
     git = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     peer_git = subprocess.run(["git", "-C", args.peer_root, "rev-parse", "HEAD"], capture_output=True,
                               text=True).stdout.strip()
@@ -217,10 +227,7 @@ def main():
         "threshold_side_by_side": sbs, "this": this, "peer": peer,
         "ratio_us_per_row_peer_over_this": peer["rows"]["us_per_row"] / this["rows"]["us_per_row"],
         "ratio_compile_peer_over_this": peer["rows"]["compile_s"] / this["rows"]["compile_s"],
-        "kappa_agreement": {"max_rel_diff_finite": float(rel.max()) if rel.size else 0.0,
-                            "n_rel_above_1e-12": int(np.sum(rel > 1e-12)),
-                            "n_finiteness_differs": int(np.sum(np.isfinite(k_this) != np.isfinite(k_peer))),
-                            "n_entries": int(k_this.size)},
+        "table_agreement_this_vs_peer": agreement(k_this, k_peer),
         "wall_s": time.perf_counter() - t0,
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -228,7 +235,7 @@ def main():
         json.dump(res, f, indent=1)
     print("side by side", json.dumps(sbs, indent=1))
     print(json.dumps({k: res[k] for k in ("ratio_us_per_row_peer_over_this", "ratio_compile_peer_over_this",
-                                          "kappa_agreement")}, indent=1))
+                                          "table_agreement_this_vs_peer")}, indent=1))
     print("this", this["rows"]["us_per_row"], "us/row, compile", this["rows"]["compile_s"], "s")
     print("peer", peer["rows"]["us_per_row"], "us/row, compile", peer["rows"]["compile_s"], "s")
 

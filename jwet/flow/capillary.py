@@ -17,7 +17,8 @@ Events (Cieplak & Robbins, PRL 60, 2042 (1988); PRB 41, 11508 (1990)):
 
       A − 2Bκ + Cκ² = 0,   A = 1 − b²,  B = R_i cos θ + a₀ b,  C = R_i² − a₀²,
       a₀ = (d² + R_i² − R_j²)/(2d),  b = −(R_i − R_j) cos θ / d,                         (2)
-      κ_burst = A / (B + √(B² − AC)),   κ_min = A / (B − √(B² − AC)) < 0.
+      κ_burst = A / (B + √(B² − AC)),   κ_min = A / (B − √(B² − AC)) < 0
+  (computed as the stable pair A/q, q/C, q = B + sign(B)√(B² − AC), C = −a/(4d²): _family).
 
   For equal disks r_burst = R cos θ + √(d²/4 − R² sin² θ). The arc family lives on
   κ_min ≤ κ ≤ κ_burst; κ_min is its receding limit (the arc bulging back into the invaded
@@ -156,21 +157,49 @@ def _f(x):
 # single throat: burst and the arc family
 
 
-def _burst_pair(d, r_i, r_j, c):
-    """(κ_burst, κ_min) of eq. (2); +inf / −inf where there is no such root."""
-    a0 = _div(d * d + r_i * r_i - r_j * r_j, 2.0 * d)
+class _Family(NamedTuple):
+    """The arc family of a throat: its ends and the factors of H² (:func:`_height2`)."""
+
+    kb: jax.Array  # κ_burst (+inf: none)
+    km: jax.Array  # κ_min (−inf: none)
+    a: jax.Array   # (d + R_i + R_j)(d + R_i − R_j)(d − R_i + R_j)(d − R_i − R_j) = −4d²C
+    q: jax.Array   # B + sign(B) √(B² − AC): the roots of (2) are A/q and q/C
+    r_aq: jax.Array  # A/q
+    ok: jax.Array  # B² − AC ≥ 0
+
+
+def _family(d, r_i, r_j, c) -> _Family:
+    """The roots of eq. (2), κ_burst and κ_min, computed without cancellation.
+
+    C = R_i² − a₀² = −a/(4d²) with a the product of the four factors above (exact in w =
+    d − R_i − R_j, which the difference R_i² − a₀² loses for nearly touching grains), and
+    the roots as A/q and q/C with q = B + sign(B)√(B² − AC) (the textbook stable pair: the
+    root A/(B − √…) of a nearly touching throat, κ_min → −∞, cancelled to 1e-8 relative).
+    """
+    d2 = d * d
+    a0 = _div(d2 + r_i * r_i - r_j * r_j, 2.0 * d)
     b = -_div((r_i - r_j) * c, d)
     A = 1.0 - b * b
     B = r_i * c + a0 * b
-    C = r_i * r_i - a0 * a0
+    a = (d + r_i + r_j) * (d + r_i - r_j) * (d - r_i + r_j) * (d - r_i - r_j)
+    C = -_div(a, 4.0 * d2)
     disc = B * B - A * C
     sq = _sqrt(disc)
     ok = disc >= 0
-    den_b = B + sq
-    den_m = B - sq
-    kb = jnp.where(ok & (den_b > 0), _div(A, den_b, jnp.inf), jnp.inf)
-    km = jnp.where(ok & (den_m < 0), _div(A, den_m, -jnp.inf), -jnp.inf)
-    return kb, km
+    pos = B >= 0
+    q = B + jnp.where(pos, sq, -sq)
+    r_aq = _div(A, q, jnp.inf)   # A/q: κ_burst when B ≥ 0, κ_min when B < 0
+    r_qc = _div(q, C, jnp.inf)   # q/C: the other one
+    # which roots exist: the signs of B ± √(B² − AC), as in A/(B ± √…) of eq. (2)
+    kb = jnp.where(ok & (B + sq > 0), jnp.where(pos, r_aq, r_qc), jnp.inf)
+    km = jnp.where(ok & (B - sq < 0), jnp.where(pos, r_qc, r_aq), -jnp.inf)
+    return _Family(kb, km, a, q, r_aq, ok)
+
+
+def _burst_pair(d, r_i, r_j, c):
+    """(κ_burst, κ_min) of eq. (2); +inf / −inf where there is no such root."""
+    fam = _family(d, r_i, r_j, c)
+    return fam.kb, fam.km
 
 
 def burst_curvature(d, r_i, r_j, theta_deg):
@@ -242,43 +271,42 @@ class _Arc(NamedTuple):
     hand: jax.Array  # e × n = ±1: +1 when n is e turned anticlockwise
 
 
-def _height2(d, ri, rj, kap, c, lims, nu_i, si2):
-    """H² = 4d²S_i² − N_i², in the factored form H² = a (κ_b − κ)(κ − κ_min) for open throats.
+def _height2(d, kap, fam: _Family, nu_i, si2):
+    """H² = 4d²S_i² − N_i², factored for open throats: H² = (A/q − κ)(aκ + 4d²q).
 
-    H² is a quadratic in κ whose roots are the ends of the family (H = 0: the centre on the
-    line of centres, eq. (2) times 4d²), with leading coefficient −a,
-    a = N_i'² − 4d²R_i² = (d + R_i + R_j)(d + R_i − R_j)(d − R_i + R_j)(d − R_i − R_j) > 0
-    (N_i' = d² + R_i² − R_j²). The direct difference cancels to round-off near the ends and
-    √H² turns ε into √ε (1e-8 relative wobbles of the arc at κ_burst, depending on the
-    compilation); the factored form is accurate to a few ulps of each factor. Within
-    ``END_SNAP`` (relative) of an end, H = 0 exactly: a threshold κ_t = κ_burst recomputed
-    in another program lands ±1 ulp off the end, where √(a·ulp·range) would again be ~1e-8
-    of the arc's scale. Touching grains (a ≤ 0) or a missing root keep the direct form.
+    H² is 4d² times the quadratic (2) in κ, whose roots are the ends of the family (H = 0:
+    the centre on the line of centres): H² = −a(κ − A/q)(κ − q/C) = (A/q − κ)(aκ + 4d²q)
+    (:func:`_family`). The direct difference cancels to round-off near the ends, and √H²
+    turns that ε into √ε: 1e-8 relative wobbles of the arc at κ_burst that depended on the
+    compilation; the product is accurate to a few ulps of each factor, and stays regular
+    for nearly touching grains (no division by a). Within ``END_SNAP`` (relative) of an end,
+    H = 0 exactly: a threshold κ_t = κ_burst recomputed in another program lands ±1 ulp off
+    that program's end, where √(a·ulp·range) would again be ~1e-8 of the arc's scale.
+    Touching grains (a ≤ 0) keep the direct form.
     """
-    kb, km = lims
     direct = 4.0 * d * d * si2 - nu_i * nu_i
-    a = (d + ri + rj) * (d + ri - rj) * (d - ri + rj) * (d - ri - rj)
-    fact = a * (kb - kap) * (kap - km)
-    usable = (a > 0) & jnp.isfinite(kb) & jnp.isfinite(km)
+    fact = (fam.r_aq - kap) * (fam.a * kap + 4.0 * d * d * fam.q)
+    usable = (fam.a > 0) & fam.ok & jnp.isfinite(fam.r_aq)
+    kb, km = fam.kb, fam.km
     at_end = (jnp.abs(kb - kap) <= END_SNAP * jnp.abs(kb)) | (jnp.abs(kap - km) <= END_SNAP * jnp.abs(km))
     return jnp.where(usable, jnp.where(at_end, 0.0, fact), direct)
 
 
-def _arc(ci, ri, cj, rj, fr: _Frame, kap, c, s, theta, lims=None):
+def _arc(ci, ri, cj, rj, fr: _Frame, kap, c, s, theta, fam: _Family | None = None):
     """The meniscus arc at curvature κ, regular through κ = 0 (see the module docstring).
 
     β = A − B with cos A = (κR − cos θ)/S, sin A = sin θ/S, cos B = N/(2dS), sin B = H/(2dS),
     S² = 1 − 2κR cos θ + κ²R²: cos β and sin β are algebraic (no atan2 on the hot path).
-    ``lims`` = (κ_burst, κ_min) of the throat (:func:`_burst_pair`), computed when None.
+    ``fam``: the throat's :func:`_family`, computed when None.
     """
     d = fr.d
-    if lims is None:
-        lims = _burst_pair(d, ri, rj, c)
+    if fam is None:
+        fam = _family(d, ri, rj, c)
     nu_i = kap * (d * d + ri * ri - rj * rj) - 2.0 * c * (ri - rj)
     nu_j = kap * (d * d + rj * rj - ri * ri) - 2.0 * c * (rj - ri)
     si2 = 1.0 - 2.0 * kap * ri * c + (kap * ri) ** 2
     sj2 = 1.0 - 2.0 * kap * rj * c + (kap * rj) ** 2
-    h2 = _height2(d, ri, rj, kap, c, lims, nu_i, si2)
+    h2 = _height2(d, kap, fam, nu_i, si2)
     hh = _sqrt(h2)
 
     def cos_sin(kr, nu, s2):
@@ -526,14 +554,15 @@ def _touch_core(ci, ri, cj, rj, ck, rk, c, s, th, in_pore_only=True):
 
 def _touch_fns(ci, ri, cj, rj, ck, rk, c, s, th, in_pore_only):
     fr = _frame(ci, cj, ck)
-    kb, km = _burst_pair(fr.d, ri, rj, c)
+    fam = _family(fr.d, ri, rj, c)
+    kb, km = fam.kb, fam.km
     ell = (ri + rj + rk) / 3.0
     ell = jnp.where(ell > 0, ell, 1.0)
     lo, hi = _search_range(km, kb, ell)
     ok = fr.ok & (lo < hi) & (_cross(cj - ci, ck - ci) != 0) & (rk > 0)
 
     def geometry(kap):
-        arc = _arc(ci, ri, cj, rj, fr, kap, c, s, th, (kb, km))
+        arc = _arc(ci, ri, cj, rj, fr, kap, c, s, th, fam)
         m = kap * (arc.pi - ck) + arc.nrm  # κ(o − c_k)
         mn = _sqrt(_dot(m, m))
         ms = jnp.where(mn > 0, mn, 1.0)
@@ -598,8 +627,9 @@ def _overlap_core(ci, ri, cj, rj, ck, rk, c, s, th, in_pore_only=True):
 def _overlap_fns(ci, ri, cj, rj, ck, rk, c, s, th, in_pore_only):
     f1 = _frame(ci, cj, ck)
     f2 = _frame(cj, ck, ci)
-    kb1, km1 = _burst_pair(f1.d, ri, rj, c)
-    kb2, km2 = _burst_pair(f2.d, rj, rk, c)
+    fam1 = _family(f1.d, ri, rj, c)
+    fam2 = _family(f2.d, rj, rk, c)
+    kb1, km1, kb2, km2 = fam1.kb, fam1.km, fam2.kb, fam2.km
     ell = (ri + rj + rk) / 3.0
     ell = jnp.where(ell > 0, ell, 1.0)
     lo, hi = _search_range(jnp.maximum(km1, km2), jnp.minimum(kb1, kb2), ell)
@@ -609,8 +639,8 @@ def _overlap_fns(ci, ri, cj, rj, ck, rk, c, s, th, in_pore_only):
     ang_j = _atan2(jnp.abs(_cross(uj, vj)), _dot(uj, vj))
 
     def geometry(kap):
-        a1 = _arc(ci, ri, cj, rj, f1, kap, c, s, th, (kb1, km1))
-        a2 = _arc(cj, rj, ck, rk, f2, kap, c, s, th, (kb2, km2))
+        a1 = _arc(ci, ri, cj, rj, f1, kap, c, s, th, fam1)
+        a2 = _arc(cj, rj, ck, rk, f2, kap, c, s, th, fam2)
         m = kap * (a1.pi - a2.pi) + a1.nrm - a2.nrm  # κ(o₁ − o₂)
         # equal circles meet on their radical line q·m = ρ
         rho = 0.5 * (kap * (_dot(a1.pi, a1.pi) - _dot(a2.pi, a2.pi))) \
