@@ -64,6 +64,32 @@ class Roles(NamedTuple):
     source: jax.Array       # its invading end (0 elsewhere)
 
 
+#: Lanczos steps of the Δt model built with each direct solve of the breakpoint search
+#: (:class:`DtModel`): each is one more triangular solve with the kept factor. Measured
+#: (docs/flow_solve.md): 8 puts the search's second solve into the event window in most
+#: steps (the model's error at Δt within a factor 1.5 of the solve's is ~0.1⁸ of the change).
+SUBSPACE_DIM = 8
+
+
+class DtModel(NamedTuple):
+    """The front fluxes as a function of Δt, from one solve at Δt₁ (same pinned set).
+
+    Between events the circuit is L(s) = L₀ + s E Eᵀ with s = 1/Δt (E: the capacitor links,
+    √C_f (e_m_f − e_f)); Woodbury's identity gives p(s) − p₁ = −δ L₁⁻¹E (I + δM)⁻¹ s₁,
+    δ = s − s₁, M = Eᵀ L₁⁻¹ E, s₁ = Eᵀp₁ − √C J = Δt₁ C^{-1/2} q₁. In the Krylov basis U of
+    M (:func:`jwet.flow.pressure.solve_pressure_subspace`, T = UᵀMU, Z = L₁⁻¹EU):
+
+        q_front(Δt) ≈ q₁ + Qᵀ y,   y = −δ ‖s₁‖ (I + δT)⁻¹ e₁,   v(Δt) = v⁰ + Δt q_front    (3)
+
+    with Q = the front fluxes of the columns of Z (the menisci's linear part). Exact at Δt₁;
+    for one capacitor, or with ``SUBSPACE_DIM`` ≥ the capacitors, exact for every Δt."""
+
+    dt: jax.Array           # () Δt₁ of the solve
+    flux_basis: jax.Array   # (m, P) Q
+    projected: jax.Array    # (m, m) T
+    start_norm: jax.Array   # () ‖s₁‖
+
+
 class _PinPass(NamedTuple):
     """Loop carry of the pinning passes of :func:`_evaluate`."""
 
@@ -74,6 +100,7 @@ class _PinPass(NamedTuple):
     q: jax.Array
     v_new: jax.Array
     code: jax.Array         # the solve's error bits
+    model: DtModel | None   # the Δt model of this pass's solve (direct path), else None
 
 
 def _throat_roles(net: FlowNetwork, st: FlowState) -> Roles:
@@ -114,6 +141,17 @@ class _Eval(NamedTuple):
     pinned: jax.Array
     err: jax.Array
     solves: jax.Array
+    model: DtModel | None = None    # the Δt model of its last solve (search with a pattern)
+
+
+def model_volumes(model: DtModel, v0, q_front, dt):
+    """v(Δt) of Eq. (3) for the front pores of the evaluation that built ``model``."""
+    delta = 1.0 / dt - 1.0 / model.dt
+    m = model.projected.shape[0]
+    e1 = jnp.zeros(m, model.projected.dtype).at[0].set(1.0)
+    y = -delta * model.start_norm * jnp.linalg.solve(jnp.eye(m, dtype=model.projected.dtype)
+                                                     + delta * model.projected, e1)
+    return v0 + dt * (q_front + y @ model.flux_basis)
 
 
 def coarse_grid_for(n_pores: int) -> int:
@@ -243,10 +281,30 @@ def _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles, pattern=Non
     sysm = circuit_system(net, laws, fluid, st, dt, pinned, options, roles)
     men_on, jump_f = sysm.menisci_on, sysm.jump_front
     solver, aggregates = circuit_solver(net, options)
-    sol = ps.solve_pressure(sysm.conns, sysm.conductance, ps.CircuitSpec(2 * p), throat_mask=sysm.throat_mask,
-                            node_mask=sysm.node_mask, sources=sysm.sources, inlet_rate=fluid.injection_rate,
-                            jumps=sysm.jumps, initial_guess=st.pressure, aggregates=aggregates, options=solver,
-                            pattern=pattern)
+    model = None
+    if pattern is not None and SUBSPACE_DIM > 0:
+        # the capacitor links (lanes T … T+P−1, m_f → f) as E = √C (e_m − e_f), Eq. (3)
+        cap_on = sysm.throat_mask[net.n_throats:]
+        ids = jnp.arange(p)
+        root_c = jnp.where(cap_on, jnp.sqrt(jnp.where(cap_on, laws.cap, 0.0)), 0.0)
+        sub_spec = ps.SubspaceSpec(plus=p + ids, minus=ids, weight=root_c,
+                                   offset=root_c * sysm.jumps[net.n_throats:])
+        sol, sub = ps.solve_pressure_subspace(sysm.conns, sysm.conductance, ps.CircuitSpec(2 * p), sub_spec,
+                                              SUBSPACE_DIM, throat_mask=sysm.throat_mask, node_mask=sysm.node_mask,
+                                              sources=sysm.sources, inlet_rate=fluid.injection_rate,
+                                              jumps=sysm.jumps, options=solver, pattern=pattern)
+        conns_t = sysm.conns[: net.n_throats]
+        z = sub.solves
+        g_men = jnp.where(men_on & sol.active_throats[: net.n_throats], sysm.conductance[: net.n_throats], 0.0)
+        qz_t = g_men[None, :] * (z[:, conns_t[:, 0]] - z[:, conns_t[:, 1]])
+        qz = jax.vmap(lambda r: jax.ops.segment_sum(r, front, num_segments=p))(qz_t)
+        model = DtModel(dt=jnp.asarray(dt, z.dtype), flux_basis=jnp.where(active_front[None, :], qz, 0.0),
+                        projected=sub.projected, start_norm=sub.start_norm)
+    else:
+        sol = ps.solve_pressure(sysm.conns, sysm.conductance, ps.CircuitSpec(2 * p), throat_mask=sysm.throat_mask,
+                                node_mask=sysm.node_mask, sources=sysm.sources, inlet_rate=fluid.injection_rate,
+                                jumps=sysm.jumps, initial_guess=st.pressure, aggregates=aggregates, options=solver,
+                                pattern=pattern)
     q_t = sol.throat_flux[: net.n_throats]
     q_front = jax.ops.segment_sum(jnp.where(men_on, q_t, 0.0), front, num_segments=p)
     q_front = jnp.where(active_front, q_front, 0.0)
@@ -256,11 +314,15 @@ def _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles, pattern=Non
     drive_t = jnp.where(menisc & pinned[front],
                         k / eta_men * (pf[source] - pf[front] - jump_f[front]), 0.0)
     drive = jax.ops.segment_sum(drive_t, front, num_segments=p)
-    return sol, q_front, drive
+    return sol, q_front, drive, model
 
 
-def _evaluate(net, laws, fluid, st, dt, options, roles, pattern=None) -> _Eval:
+def _evaluate(net, laws, fluid, st, dt, options, roles, pattern=None, pinned0=None) -> _Eval:
     """Backward-Euler step of length Δt with the complementarity v ≥ 0 settled.
+
+    The passes start from ``pinned0`` (default: the state's pinned set; the breakpoint
+    search passes the set its last evaluation settled, at a nearby Δt, so that a search
+    pays the passes once, not at every evaluation).
 
     Active set: pin the pores at v = 0 whose flux would be negative, release pinned pores
     whose drive is positive, re-solve; at most ``max_pin_iter`` passes. A solve that finds
@@ -283,7 +345,7 @@ def _evaluate(net, laws, fluid, st, dt, options, roles, pattern=None) -> _Eval:
     at_zero = st.front_volume <= tol_v
 
     def once(it, pinned):
-        sol, q, drive = _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles, pattern)
+        sol, q, drive, model = _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles, pattern)
         v_new = st.front_volume + dt * q
         pin = is_front & ~pinned & at_zero & (v_new < 0)
         release = pinned & (drive > 0)
@@ -293,7 +355,7 @@ def _evaluate(net, laws, fluid, st, dt, options, roles, pattern=None) -> _Eval:
         # 1e-9 Q (ill-conditioned circuits: pores squeezed by grains, huge conductance ratios)
         stalled = ((sol.error & ps.ERR_NOT_CONVERGED) != 0) & (sol.residual <= 1e-9 * fluid.injection_rate)
         code = jnp.where(stalled, sol.error & ~ps.ERR_NOT_CONVERGED, sol.error)
-        return _PinPass(it=it, pinned=pinned, cand=cand, p=sol.pressure, q=q, v_new=v_new, code=code)
+        return _PinPass(it=it, pinned=pinned, cand=cand, p=sol.pressure, q=q, v_new=v_new, code=code, model=model)
 
     def cond(c: _PinPass):
         return jnp.any(c.cand != c.pinned) & (c.it < options.max_pin_iter)
@@ -305,13 +367,13 @@ def _evaluate(net, laws, fluid, st, dt, options, roles, pattern=None) -> _Eval:
         last_pass = (c.it >= options.max_pin_iter - 1) & ~cut_off
         return once(c.it + 1, jnp.where(last_pass, c.pinned | c.cand, c.cand))
 
-    out = jax.lax.while_loop(cond, body, once(jnp.int32(1), st.pinned))
+    out = jax.lax.while_loop(cond, body, once(jnp.int32(1), st.pinned if pinned0 is None else pinned0))
     pinned, pres, q, v_new, serr, it = out.pinned, out.p, out.q, out.v_new, out.code, out.it
     v_new = jnp.where(is_front, v_new, st.front_volume)
     err = (jnp.where((serr & ps.ERR_INLET_DISCONNECTED) != 0, ERR_SINGULAR, 0)
            | jnp.where((serr & (ps.ERR_NOT_CONVERGED | ps.ERR_NONFINITE | ps.ERR_DEGREE | ps.ERR_FACTOR)) != 0,
                        ERR_SOLVE, 0))
-    return _Eval(v_new, pres, q, pinned, err.astype(jnp.int32), it)
+    return _Eval(v_new, pres, q, pinned, err.astype(jnp.int32), it, out.model)
 
 
 def front_jump(net: FlowNetwork, tables: PoreTables, st: FlowState) -> jax.Array:

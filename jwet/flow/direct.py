@@ -201,3 +201,93 @@ def solve_sparse(rows, cols, values, diagonal, rhs, pat: Pattern | None = None):
     d = pat.ai.shape[0] - n - rows.shape[0]                # the dummy unknowns D
     b = jnp.concatenate([rhs, jnp.zeros(d, rhs.dtype)])
     return _klu_solve(pat.ai, pat.aj, ax, b, pat.symbolic)[:n]
+
+
+class Subspace(NamedTuple):
+    """A Krylov basis of the Schur complement M = Eᵀ A⁻¹ E of a kept factor (:func:`solve_with_subspace`).
+
+    solves: (m, n) Z = A⁻¹ E U, the solves of the basis vectors; projected: (m, m) T = Uᵀ M U
+    (symmetric); start_norm: () ‖s‖ of the start vector s = Eᵀ x − c (U's first row is s/‖s‖).
+    Rows past a breakdown (the Krylov space is invariant) are zero."""
+
+    solves: jax.Array
+    projected: jax.Array
+    start_norm: jax.Array
+
+
+def solve_with_subspace(rows, cols, values, diagonal, rhs, pat: Pattern, plus, minus, weight, offset,
+                        dim: int):
+    """x of A x = rhs (as :func:`solve_sparse`) and the :class:`Subspace` of ``dim`` Lanczos
+    steps on M = Eᵀ A⁻¹ E from s = Eᵀ x − ``offset``, from one numeric factorisation.
+
+    E (n × K) has column k = weight_k (e_plus_k − e_minus_k) (weight 0: an unused column).
+    Each Lanczos step is one solve with the kept factor (KLU's triangular solves, no new
+    factorisation); the factor is freed before returning. Forward only (no gradients).
+    Under ``vmap`` the members are solved one after the other (``lax.map``)."""
+    n = diagonal.shape[0]
+    ax = _values(pat.order, pat.real, pat.first, pat.group, _masked(rows, cols, values, n), diagonal)
+    d = pat.ai.shape[0] - n - rows.shape[0]
+    b = jnp.concatenate([rhs, jnp.zeros(d, rhs.dtype)])
+    x, z, t, s_norm = _subspace_fn(int(dim), n)(pat.ai, pat.aj, ax, b, pat.symbolic, plus, minus, weight, offset)
+    return x, Subspace(solves=z, projected=t, start_norm=s_norm)
+
+
+@functools.lru_cache(maxsize=None)
+def _subspace_fn(dim: int, n: int):
+    """The factorise-solve-Lanczos region of :func:`solve_with_subspace` (one numeric handle,
+    allocated and freed inside); batched by ``lax.map`` (the handle is per member)."""
+
+    @jax.custom_batching.custom_vmap
+    def region(ai, aj, ax, b, sym, plus, minus, weight, offset):
+        sym = sym.astype(jnp.uint64)
+        num = klujax.factor(ai, aj, ax.astype(jnp.float64), sym)
+        n_all = b.shape[0]
+
+        def apply_inv(r):
+            r = jnp.concatenate([r, jnp.zeros(n_all - n, r.dtype)])
+            return klujax.solve_with_numeric(num, r[:, None], sym)[:n, 0]
+
+        x_all = klujax.solve_with_numeric(num, b.astype(jnp.float64)[:, None], sym)[:, 0]
+        x = x_all[:n]
+
+        def e_apply(u):
+            wu = weight * u
+            return jnp.zeros(n, u.dtype).at[plus].add(wu).at[minus].add(-wu)
+
+        def et_apply(z):
+            return weight * (z[plus] - z[minus])
+
+        start = et_apply(x) - offset
+        s_norm = jnp.linalg.norm(start)
+        u0 = jnp.where(s_norm > 0, start / jnp.where(s_norm > 0, s_norm, 1.0), 0.0)
+        k_cols = start.shape[0]
+
+        def step(k, c):
+            u_all, z_all, y_all, u = c
+            z = apply_inv(e_apply(u))
+            y = et_apply(z)
+            u_all = u_all.at[k].set(u)
+            z_all = z_all.at[k].set(z)
+            y_all = y_all.at[k].set(y)
+            r = y - u_all.T @ (u_all @ y)
+            r = r - u_all.T @ (u_all @ r)
+            beta = jnp.linalg.norm(r)
+            ok = beta > 1e-12 * jnp.linalg.norm(y)
+            u_next = jnp.where(ok, r / jnp.where(ok, beta, 1.0), 0.0)
+            return u_all, z_all, y_all, u_next
+
+        init = (jnp.zeros((dim, k_cols), x.dtype), jnp.zeros((dim, n), x.dtype), jnp.zeros((dim, k_cols), x.dtype),
+                u0)
+        u_all, z_all, y_all, _ = jax.lax.fori_loop(0, dim, step, init)
+        t = u_all @ y_all.T
+        t = 0.5 * (t + t.T)
+        klujax.free_numeric(num, dependency=(x_all, z_all, y_all))     # kept: an effect
+        return x, z_all, t, s_norm
+
+    @region.def_vmap
+    def _region_vmap(axis_size, in_batched, *args):
+        bcast = lambda x, f: x if f else jnp.broadcast_to(x, (axis_size,) + x.shape)  # noqa: E731
+        out = jax.lax.map(lambda a: region(*a), tuple(bcast(x, f) for x, f in zip(args, in_batched)))
+        return out, (True, True, True, True)
+
+    return region

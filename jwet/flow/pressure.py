@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -351,6 +352,45 @@ def solve_pressure(conns, conductance, spec: CircuitSpec, *, throat_mask=None, n
     Returns:
       :class:`PressureSolution`.
     """
+    return _solve(conns, conductance, spec, throat_mask, node_mask, sources, inlet_rate, jumps, initial_guess,
+                  fill_pressure, aggregates, options, pattern)[0]
+
+
+class SubspaceSpec(NamedTuple):
+    """The low-rank update E of :func:`solve_pressure_subspace` (K columns, K = len(plus)):
+    column k is weight_k (e_plus_k − e_minus_k) on the circuit's nodes (weight 0: unused;
+    a column touching an unsolved node is dropped); ``offset`` c (K,) sets the start
+    vector s = Eᵀ p − c of the Lanczos steps."""
+
+    plus: jax.Array
+    minus: jax.Array
+    weight: jax.Array
+    offset: jax.Array
+
+
+@functools.partial(jax.jit, static_argnames=("spec", "options", "dim"))
+def solve_pressure_subspace(conns, conductance, spec: CircuitSpec, subspace: SubspaceSpec, dim: int, *,
+                            throat_mask=None, node_mask=None, sources=None, inlet_rate=0.0, jumps=None,
+                            fill_pressure=0.0, options: SolverOptions = SolverOptions(), pattern=None):
+    """:func:`solve_pressure` on the direct path (forward only), and the
+    :class:`jwet.flow.direct.Subspace` of ``dim`` Lanczos steps on M = Eᵀ L⁻¹ E with the
+    same factor (``dim`` more triangular solves, no new factorisation).
+
+    What it is for: where L(s) = L + s E Eᵀ (the circuit's capacitor links, s = 1/Δt), the
+    solution at any other s follows from Woodbury's identity,
+    p(s) − p = −(s − s₁) L⁻¹E (I + (s − s₁)M)⁻¹ s, and the Krylov basis gives it to the
+    accuracy of a Galerkin solve of the small shifted system (:mod:`jwet.flow.search`,
+    docs/flow_solve.md). Returns (PressureSolution, Subspace); the solves' rows are 0 on
+    the nodes outside the solve."""
+    if options.resolved_method() != "direct":
+        raise ValueError("solve_pressure_subspace needs the direct solver (a kept factor)")
+    return _solve(conns, conductance, spec, throat_mask, node_mask, sources, inlet_rate, jumps, None,
+                  fill_pressure, None, options, pattern, subspace, int(dim))
+
+
+def _solve(conns, conductance, spec, throat_mask, node_mask, sources, inlet_rate, jumps, initial_guess,
+           fill_pressure, aggregates, options, pattern, subspace=None, dim=0):
+    """:func:`solve_pressure` (and, with ``subspace``, :func:`solve_pressure_subspace`)."""
     n = spec.n_nodes
     inlet, outlet = spec.inlet_node, spec.outlet_node
     conns = jnp.asarray(conns)
@@ -451,9 +491,20 @@ def solve_pressure(conns, conductance, spec: CircuitSpec, *, throat_mask=None, n
         x0 = jnp.zeros(n, dtype)
     else:
         x0 = jax.lax.stop_gradient(jnp.where(free, jnp.asarray(initial_guess, dtype), 0.0))
-    delta, (iters, conv) = jax.lax.custom_linear_solve(matvec, rhs - matvec(x0), solve, transpose_solve,
-                                                       has_aux=True)
-    x = x0 + delta
+    sub = None
+    if subspace is not None:
+        # forward only: one factor for the solve and the Lanczos steps
+        sg = jax.lax.stop_gradient
+        ok_col = free[jnp.clip(subspace.plus, 0, n - 1)] & free[jnp.clip(subspace.minus, 0, n - 1)]
+        w = jnp.where(ok_col, sg(subspace.weight), 0.0)
+        x, sub = _direct.solve_with_subspace(rows, cols, jnp.concatenate([off, off]), d_mat, sg(rhs), pat,
+                                             jnp.clip(subspace.plus, 0, n - 1), jnp.clip(subspace.minus, 0, n - 1),
+                                             w, jnp.where(ok_col, sg(subspace.offset), 0.0), dim)
+        iters, conv = jnp.int32(0), jnp.bool_(True)
+    else:
+        delta, (iters, conv) = jax.lax.custom_linear_solve(matvec, rhs - matvec(x0), solve, transpose_solve,
+                                                           has_aux=True)
+        x = x0 + delta
     p = jnp.where(free, x, jnp.where(jnp.arange(n) == outlet, 0.0, jnp.asarray(fill_pressure, dtype)))
     pf = jnp.where(free | (jnp.arange(n) == outlet), p, 0.0)
     q = jnp.where(active, g * (pf[a] - pf[b] - jmp), 0.0)
@@ -478,7 +529,7 @@ def solve_pressure(conns, conductance, spec: CircuitSpec, *, throat_mask=None, n
            | jnp.where(factor_bad & finite_in, ERR_FACTOR, 0)).astype(jnp.int32)
     return PressureSolution(pressure=p, throat_flux=q, solved=free, active_throats=active,
                             residual=jax.lax.stop_gradient(residual), rhs_norm=jax.lax.stop_gradient(bnorm),
-                            iterations=iters, converged=conv, error=err)
+                            iterations=iters, converged=conv, error=err), sub
 
 
 def inlet_pressure(conns, conductance, spec: CircuitSpec, rate, *, throat_mask=None, node_mask=None,

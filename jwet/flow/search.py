@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from jwet.flow import trapping as tr
-from jwet.flow.circuit import _Eval, _evaluate, circuit_pattern
+from jwet.flow.circuit import _Eval, _evaluate, circuit_pattern, model_volumes
 
 
 def _targets(net, laws, st, options):
@@ -108,6 +108,51 @@ def _predict(v0, v, x, v_prev, x_prev, have_prev, aim_up, aim_dn, moving):
     return jnp.min(jnp.minimum(t_at(aim_up, True), t_at(aim_dn, False)))
 
 
+#: model evaluations of :func:`_model_root`: the doublings that look for the upper end,
+#: then the bisections (2⁻⁵⁶ of the bracket: below round-off of Δt)
+_MODEL_GROW = 24
+_MODEL_BISECT = 56
+
+
+def _model_root(ev: _Eval, x, v0, aim_up, aim_dn, moving, vol, lo):
+    """Δt where the evaluation's Δt model (:class:`jwet.flow.circuit.DtModel`, Eq. 3 of
+    circuit.py) puts the first moving pore at its aim: the root of
+    g(Δt) = max_f max((v_f − aim_f)/V_f, (aim_dn_f − v_f)/V_f), by bisection on the model.
+
+    g(x) is the evaluation's own value (the model is exact there). If g(x) > 0 the root
+    lies in (max(lo, 10⁻⁶x), x); else in the first doubling x·2^k with g > 0 (k ≤ 24).
+    +inf when the model's g stays negative (no pore reaches its aim), or when the model is
+    not finite."""
+    def g(dt):
+        v = model_volumes(ev.model, v0, ev.q_front, dt)
+        up = jnp.where(moving & jnp.isfinite(aim_up), (v - jnp.where(jnp.isfinite(aim_up), aim_up, 0.0)) / vol,
+                       -jnp.inf)
+        dn = jnp.where(moving & jnp.isfinite(aim_dn), (jnp.where(jnp.isfinite(aim_dn), aim_dn, 0.0) - v) / vol,
+                       -jnp.inf)
+        out = jnp.max(jnp.maximum(up, dn))
+        return jnp.where(jnp.isnan(out), jnp.inf, out)
+
+    gx = g(x)
+    ks = 2.0 ** jnp.arange(1, _MODEL_GROW + 1, dtype=x.dtype)
+    g_up = jax.vmap(g)(x * ks)
+    found = jnp.any(g_up > 0)
+    k = jnp.argmax(g_up > 0)
+    over = gx > 0
+    a = jnp.where(over, jnp.maximum(lo, 1e-6 * x), jnp.where(k > 0, x * ks[jnp.maximum(k - 1, 0)], x))
+    b = jnp.where(over, x, x * ks[k])
+
+    def bisect(_, ab):
+        a, b = ab
+        mid = 0.5 * (a + b)
+        hi_side = g(mid) > 0
+        return jnp.where(hi_side, a, mid), jnp.where(hi_side, mid, b)
+
+    a, b = jax.lax.fori_loop(0, _MODEL_BISECT, bisect, (a, b))
+    root = 0.5 * (a + b)
+    ok = (over | found) & jnp.isfinite(root) & (root > 0)
+    return jnp.where(ok, root, jnp.inf)
+
+
 def _find_step(net, laws, fluid, st, options, roles):
     """The breakpoint search: returns (dt, _Eval, residuals, ok, solves).
 
@@ -139,8 +184,8 @@ def _find_step(net, laws, fluid, st, options, roles):
 
     pattern = circuit_pattern(net, laws, st, options, roles)     # once per step: the lanes are fixed
 
-    def run(dt):
-        ev = _evaluate(net, laws, fluid, st, dt, options, roles, pattern)
+    def run(dt, pinned0=None):
+        ev = _evaluate(net, laws, fluid, st, dt, options, roles, pattern, pinned0)
         fmax, r = resid(ev)
         return ev, fmax, r
 
@@ -159,11 +204,16 @@ def _find_step(net, laws, fluid, st, options, roles):
 
     def body(c):
         lo, flo, hi, fhi = c.lo, c.flo, c.hi, c.fhi
-        pred = _predict(v0, c.ev.v_new, c.x, c.v_prev, c.x_prev, c.have_prev, aim_up, aim_dn,
-                        is_front & ~c.ev.pinned)
+        moving_now = is_front & ~c.ev.pinned
+        if c.ev.model is not None:      # direct solves: the Δt model of the last solve
+            pred = _model_root(c.ev, c.x, v0, aim_up, aim_dn, moving_now, vol, lo)
+        else:                           # CG: the two-point capacitor prediction
+            pred = _predict(v0, c.ev.v_new, c.x, c.v_prev, c.x_prev, c.have_prev, aim_up, aim_dn, moving_now)
         # not bracketed: the prediction, kept within [lo, 1e3 x]; after a prediction that
         # fell short (a pore slower than its model), at least 1.5 x (no creeping up)
-        grow = jnp.where(c.have_prev, 1.5, 1.0) * c.x
+        # (with the Δt model: only in a long search; its prediction is the next solve's aim)
+        slow = c.have_prev if c.ev.model is None else c.it >= 4
+        grow = jnp.where(slow, 1.5, 1.0) * c.x
         x_expand = jnp.where(jnp.isfinite(pred), jnp.clip(pred, grow, 1e3 * c.x), 2.0 * c.x)
         # bracketed: the prediction if it lies inside, else regula falsi (Illinois) on the
         # residual of the pore that overshoots at hi (smooth in Δt, unlike the max f)
@@ -177,7 +227,7 @@ def _find_step(net, laws, fluid, st, options, roles):
         bisect = (c.it >= 10) & (c.it % 4 == 1)
         x_br = jnp.where(bisect, 0.5 * (lo + hi), jnp.where(inside, pred, x_ill))
         x = jnp.where(c.bracket, x_br, x_expand)
-        ev, fx, r = run(x)
+        ev, fx, r = run(x, c.ev.pinned)
         short, long_ = fx < -tol, fx > 0
         side = jnp.where(long_, 1, -1).astype(jnp.int32)
         lo2, flo2 = jnp.where(short, x, lo), jnp.where(short, fx, flo)
