@@ -66,10 +66,43 @@ def openpnm_entry_pressures(d, net_pores, spec, topo, positions, radii, theta, g
     return gamma * (kb - 2.0 * np.cos(np.deg2rad(theta)) / spec.gap)
 
 
+def _timed_steps(net, tables, fluid, options, n_steps):
+    """From init_flow: 8 steps (compilation + 8 steps, timed apart), then ``n_steps``
+    steps timed in chunks of 8 (same shapes: no recompilation). Returns (state, dict)."""
+    from jwet.flow import interface as fi
+
+    st = fi.init_flow(net)
+    t0 = time.perf_counter()
+    st, rec = fi.flow_chunk(net, tables, fluid, st, n_steps=8, options=options)
+    jax.block_until_ready(st)
+    t_first = time.perf_counter() - t0          # compilation + 8 steps
+    s0, k0 = int(st.n_solves), int(st.n_steps)
+    t0 = time.perf_counter()
+    st, rec = fi.flow_chunk(net, tables, fluid, st, n_steps=8, options=options)
+    while int(st.n_steps) - k0 < n_steps and int(st.status) == fi.RUNNING:
+        st, rec = fi.flow_chunk(net, tables, fluid, st, n_steps=8, options=options)
+    jax.block_until_ready(st)
+    t_run = time.perf_counter() - t0
+    steps, solves = int(st.n_steps) - k0, int(st.n_solves) - s0
+    m = options.solver.subspace_dim if options.solver.resolved_method() == "direct" else 0
+    return st, {"compile_plus_8_steps_s": t_first, "steps_timed": steps, "run_s": t_run,
+                "breakpoints_per_s": steps / t_run, "solves_per_breakpoint": solves / max(steps, 1),
+                "kept_factor_solves_per_breakpoint": m * solves / max(steps, 1),
+                "s_per_solve_in_run": t_run / max(solves, 1), "subspace_dim": m,
+                "n_invaded_after": int(st.n_invaded), "time_after_s": float(st.time),
+                "injected_volume_after_m3": float(st.injected_volume),
+                "status": fi.STATUS_NAMES[int(st.status)]}
+
+
 def dynamic_side(pk, theta, n_steps):
     """The moving-capacitor dynamics on the same rigid network at the paper's Ca* = 0.5:
     breakpoints (events) per second, pressure solves per breakpoint, time per solve, and a
-    single solve of the circuit timed apart (warm, after compilation)."""
+    single solve of the circuit timed apart (warm, after compilation). The breakpoint
+    search of the default options (the Δt model of each direct solve, 8 Lanczos steps)
+    side by side with the previous search (subspace_dim 0: the two-point prediction) on
+    the same steps from the same start, and the events of the two compared."""
+    import dataclasses
+
     from jwet.coupling.rigid_network import rigid_flow_network
     from jwet.flow import interface as fi
 
@@ -82,19 +115,15 @@ def dynamic_side(pk, theta, n_steps):
     t0 = time.perf_counter()
     jax.block_until_ready(fi.pore_tables(net, fluid))
     t_tables = time.perf_counter() - t0
-    st = fi.init_flow(net)
-    t0 = time.perf_counter()
-    st, rec = fi.flow_chunk(net, tables, fluid, st, n_steps=8)
-    jax.block_until_ready(st)
-    t_first = time.perf_counter() - t0          # compilation + 8 steps
-    s0, k0 = int(st.n_solves), int(st.n_steps)
-    t0 = time.perf_counter()
-    st, rec = fi.flow_chunk(net, tables, fluid, st, n_steps=8)   # same shapes: no recompilation
-    while int(st.n_steps) - k0 < n_steps and int(st.status) == fi.RUNNING:
-        st, rec = fi.flow_chunk(net, tables, fluid, st, n_steps=8)
-    jax.block_until_ready(st)
-    t_run = time.perf_counter() - t0
-    steps, solves = int(st.n_steps) - k0, int(st.n_solves) - s0
+    new_opts = fi.FlowOptions()
+    old_opts = dataclasses.replace(new_opts, solver=dataclasses.replace(new_opts.solver, subspace_dim=0))
+    st, new = _timed_steps(net, tables, fluid, new_opts, n_steps)
+    st_old, old = _timed_steps(net, tables, fluid, old_opts, n_steps)
+    same = {"n_invaded": int(st.n_invaded) == int(st_old.n_invaded),
+            "invaded_pores": bool(np.array_equal(np.asarray(st.pore_state), np.asarray(st_old.pore_state))),
+            "time_rel_diff": abs(float(st.time) - float(st_old.time)) / float(st_old.time),
+            "front_volume_rel_diff": float(np.abs(np.asarray(st.front_volume) - np.asarray(st_old.front_volume)).max()
+                                           / np.asarray(net.pore_volume).max())}
     adv = jax.jit(lambda s, dt: fi.advance_fixed(net, tables, fluid, s, dt))
     jax.block_until_ready(adv(st, 1e-3))
     t0 = time.perf_counter()
@@ -103,12 +132,11 @@ def dynamic_side(pk, theta, n_steps):
     t_solve = (time.perf_counter() - t0) / 5
     circuit = circuit_solves(net, tables, fluid, st)
     return {"capillary_number": 0.5, "tables_first_call_s": t_tables_first, "tables_s": t_tables,
-            "compile_plus_8_steps_s": t_first, "steps_timed": steps, "run_s": t_run,
-            "breakpoints_per_s": steps / t_run, "solves_per_breakpoint": solves / max(steps, 1),
-            "s_per_solve_in_run": t_run / max(solves, 1), "one_fixed_step_solve_s": t_solve,
+            **new, "one_fixed_step_solve_s": t_solve,
             "table_us_per_pore_row": 1e6 * t_tables / net.n_pores,
             "solver": fi.FlowOptions().solver.resolved_method(),
-            "n_invaded_after": int(st.n_invaded), "status": fi.STATUS_NAMES[int(st.status)],
+            "previous_search": old, "ratio_breakpoints_per_s_vs_previous": new["breakpoints_per_s"]
+            / old["breakpoints_per_s"], "same_state_as_previous_search": same,
             "circuit_solve": circuit}
 
 
@@ -149,6 +177,17 @@ def circuit_solves(net, tables, fluid, st, dt=1e-3, repeat=5):
 
     paths = {"direct, kept pattern": make("direct", True), "direct, pattern per call": make("direct", False),
              "cg (flow defaults)": make("cg", False)}
+    # what one evaluation of the search costs: the solve and the Δt model's Lanczos steps
+    m = opts.solver.subspace_dim
+    cap_on = sysm.throat_mask[net.n_throats:]
+    root_c = jnp.where(cap_on, jnp.sqrt(jnp.where(cap_on, laws.cap, 0.0)), 0.0)
+    sub_spec = ps.SubspaceSpec(plus=p + jnp.arange(p), minus=jnp.arange(p), weight=root_c,
+                               offset=root_c * sysm.jumps[net.n_throats:])
+    sub_f = jax.jit(lambda pat: ps.solve_pressure_subspace(
+        sysm.conns, sysm.conductance, spec, sub_spec, m, throat_mask=sysm.throat_mask, node_mask=sysm.node_mask,
+        sources=sysm.sources, inlet_rate=fluid.injection_rate, jumps=sysm.jumps, options=opts.solver,
+        pattern=pat)[0])
+    paths[f"direct, kept pattern + {m} Lanczos steps (the search's evaluation)"] = lambda: sub_f(pattern)
     ref = jax.block_until_ready(paths["direct, kept pattern"]())
     free = np.asarray(ref.solved)
     idx = np.flatnonzero(free)
@@ -199,6 +238,9 @@ def main():
     ap.add_argument("--theta", type=float, default=140.0)
     ap.add_argument("--dynamic-steps", type=int, default=128,
                     help="breakpoints of the moving-capacitor dynamics to time (0: skip)")
+    ap.add_argument("--dynamic-only", action="store_true",
+                    help="time the dynamics only; the quasi-static fields are kept from the JSON already "
+                         "there (marked quasistatic_from_earlier_run)")
     args = ap.parse_args()
     theta, gamma = args.theta, qs.GAMMA
     path = HERE / ".cache" / "packing_paper_0.84.h5"
@@ -222,6 +264,16 @@ def main():
     geom = network_geometry(topo, pk.positions, pk.radii, spec)
     net = rigid_network.invasion_network(topo, geom, pk.positions, pk.radii, spec)
     load0 = list(os.getloadavg())
+    out = HERE / "results" / "flow_events.json"
+    if args.dynamic_only:
+        res = json.loads(out.read_text()) if out.exists() else {}
+        res.update(quasistatic_from_earlier_run=True, dynamic_command="python benchmarks/flow_events.py "
+                   + " ".join(sys.argv[1:]))
+        res["dynamic"] = dynamic_side(pk, theta, args.dynamic_steps)
+        res["dynamic_load_average_before_after"] = [load0, list(os.getloadavg())]
+        out.write_text(json.dumps(res, indent=2))
+        print(json.dumps(res["dynamic"], indent=2))
+        return
     res = {"scene": pk.scene.name, "packing": path.name, "n_grains": len(pk.radii),
            "n_pores": int(np.asarray(topo.pore_mask).sum()), "theta_deg": theta, "events": "burst",
            "platform": platform.platform(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
@@ -290,7 +342,6 @@ def main():
     res["load_average_before_after"] = [load0, list(os.getloadavg())]
     res["command"] = "python benchmarks/flow_events.py " + " ".join(sys.argv[1:])
     res["gpu"] = "not measured: no GPU was available to this session"
-    out = HERE / "results" / "flow_events.json"
     out.write_text(json.dumps(res, indent=2))
     print(json.dumps(res, indent=2))
 

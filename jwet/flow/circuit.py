@@ -64,13 +64,6 @@ class Roles(NamedTuple):
     source: jax.Array       # its invading end (0 elsewhere)
 
 
-#: Lanczos steps of the Δt model built with each direct solve of the breakpoint search
-#: (:class:`DtModel`): each is one more triangular solve with the kept factor. Measured
-#: (docs/flow_solve.md): 8 puts the search's second solve into the event window in most
-#: steps (the model's error at Δt within a factor 1.5 of the solve's is ~0.1⁸ of the change).
-SUBSPACE_DIM = 8
-
-
 class DtModel(NamedTuple):
     """The front fluxes as a function of Δt, from one solve at Δt₁ (same pinned set).
 
@@ -82,7 +75,10 @@ class DtModel(NamedTuple):
         q_front(Δt) ≈ q₁ + Qᵀ y,   y = −δ ‖s₁‖ (I + δT)⁻¹ e₁,   v(Δt) = v⁰ + Δt q_front    (3)
 
     with Q = the front fluxes of the columns of Z (the menisci's linear part). Exact at Δt₁;
-    for one capacitor, or with ``SUBSPACE_DIM`` ≥ the capacitors, exact for every Δt."""
+    for one capacitor, or with m (``SolverOptions.subspace_dim``, default 8) ≥ the
+    capacitors, exact for every Δt; otherwise the Galerkin error of the shifted system,
+    whose condition number is at most max(Δt/Δt₁, Δt₁/Δt) (M's eigenvalues lie in
+    [0, Δt₁)), falls like ((√κ − 1)/(√κ + 1))^m: ~0.1⁸ of the change within a factor 1.5."""
 
     dt: jax.Array           # () Δt₁ of the solve
     flux_basis: jax.Array   # (m, P) Q
@@ -282,7 +278,7 @@ def _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles, pattern=Non
     men_on, jump_f = sysm.menisci_on, sysm.jump_front
     solver, aggregates = circuit_solver(net, options)
     model = None
-    if pattern is not None and SUBSPACE_DIM > 0:
+    if pattern is not None and solver.subspace_dim > 0:
         # the capacitor links (lanes T … T+P−1, m_f → f) as E = √C (e_m − e_f), Eq. (3)
         cap_on = sysm.throat_mask[net.n_throats:]
         ids = jnp.arange(p)
@@ -290,7 +286,8 @@ def _solve_circuit(net, laws, fluid, st, dt, pinned, options, roles, pattern=Non
         sub_spec = ps.SubspaceSpec(plus=p + ids, minus=ids, weight=root_c,
                                    offset=root_c * sysm.jumps[net.n_throats:])
         sol, sub = ps.solve_pressure_subspace(sysm.conns, sysm.conductance, ps.CircuitSpec(2 * p), sub_spec,
-                                              SUBSPACE_DIM, throat_mask=sysm.throat_mask, node_mask=sysm.node_mask,
+                                              solver.subspace_dim, throat_mask=sysm.throat_mask,
+                                              node_mask=sysm.node_mask,
                                               sources=sysm.sources, inlet_rate=fluid.injection_rate,
                                               jumps=sysm.jumps, options=solver, pattern=pattern)
         conns_t = sysm.conns[: net.n_throats]

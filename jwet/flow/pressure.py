@@ -126,6 +126,11 @@ class SolverOptions:
         (built once per solve, :func:`_gathered_laplacian`; the inlet's row, any degree,
         by one reduction), 3 times faster per product than the throat scatter on CPU;
         a solved node with more than K throats sets :data:`ERR_DEGREE`. 0: the scatter.
+      subspace_dim: direct path, in the dynamics' breakpoint search: the Lanczos steps of
+        the Δt model built with each solve's kept factor (:func:`solve_pressure_subspace`,
+        :class:`jwet.flow.circuit.DtModel`); each is one more pair of triangular solves, no
+        factorisation. 0: no model (the search's two-point prediction, as on CG). Not
+        used by :func:`solve_pressure` itself.
     """
 
     rtol: float = 1e-12
@@ -133,10 +138,13 @@ class SolverOptions:
     n_coarse: int = 0
     max_degree: int = 0
     method: str = "auto"
+    subspace_dim: int = 8
 
     def __post_init__(self):
         if self.method not in ("auto", "direct", "cg"):
             raise ValueError(f"SolverOptions.method must be 'auto', 'direct' or 'cg', got {self.method!r}")
+        if int(self.subspace_dim) < 0:
+            raise ValueError(f"SolverOptions.subspace_dim must be >= 0, got {self.subspace_dim!r}")
 
     def resolved_method(self) -> str:
         """'direct' or 'cg': what ``method`` means on the default backend."""

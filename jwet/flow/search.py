@@ -2,9 +2,13 @@
 
 Each step goes to the next breakpoint: the earliest unpinned front pore to reach its target
 (v_c while charging, V_f while filling, 0 while receding), the root in Δt of
-f(Δt) = max_f r_f(Δt), r_f = (v_f(Δt) − target_f)/V_f, by a per-pore capacitor model of the
-last evaluations (:func:`_predict`) until bracketed, then the Illinois variant of regula
-falsi; accepted when −``event_tol`` ≤ f ≤ 0 (docs/interface.md, docs/model.md §R5).
+f(Δt) = max_f r_f(Δt), r_f = (v_f(Δt) − target_f)/V_f; accepted when −``event_tol`` ≤ f ≤ 0
+(docs/interface.md, docs/model.md §R5). Each next Δt is the root of a model of the last
+evaluation: on the direct path its Δt model (:class:`jwet.flow.circuit.DtModel`: Woodbury
+on the capacitor links with a Krylov basis of the kept factor, :func:`_model_root`), on
+CG a per-pore capacitor model of the last two evaluations (:func:`_predict`); the bracket
+of real solves is the safeguard (the Illinois variant of regula falsi, bisection in a
+long search).
 """
 
 from __future__ import annotations
@@ -157,11 +161,14 @@ def _find_step(net, laws, fluid, st, options, roles):
     """The breakpoint search: returns (dt, _Eval, residuals, ok, solves).
 
     f(Δt) = max_f r_f(Δt) must land in [−tol, 0]. Each evaluation is one backward-Euler
-    solve (with its pinning passes). The next Δt aims every pore at the middle of its
-    window (v = target − tol V/2, or tol V/2 for a receding pore) by :func:`_predict`
-    from the last two evaluations (exact for one capacitor: 2–3 solves a breakpoint);
-    once the root is bracketed a prediction outside the bracket is replaced by the Illinois
-    step (regula falsi with halving), a guaranteed fallback.
+    solve (with its pinning passes, started from the last evaluation's pinned set). The
+    next Δt aims every pore at the middle of its window (v = target − tol V/2, or tol V/2
+    for a receding pore): the root of the last evaluation's Δt model (:func:`_model_root`,
+    direct path; exact where the capacitors fit the Krylov space, else its Galerkin error:
+    about 2 solves a breakpoint) or of :func:`_predict` from the last two evaluations (CG;
+    exact for one capacitor: 5–6 solves a breakpoint). Once the root is bracketed a
+    prediction outside the bracket is replaced by the Illinois step (regula falsi with
+    halving), a guaranteed fallback.
     """
     tol = options.event_tol
     vol = _safe_vol(net)

@@ -515,10 +515,14 @@ def test_solver_choices_give_the_same_run(nets, ca05):
     The default (the KLU direct solve on CPU), the CG with the gathered operator
     (max_degree 5) and the two-level preconditioner on the automatic 4 × 4 grid at 413
     pores, the plain scatter-Jacobi CG and the gathered Jacobi CG give
-    the same events in the same order, at times equal to 1e-9 relative (each solve stops at
-    rtol 1e-13; a breakpoint is located to the event tolerance 1e-7 of a pore volume, so
-    round-off can move an event time by far less than that), and each conserves volume to
-    1e-9 as in test_volume_conserved. It also runs the flow circuit through the
+    the same events in the same order, and each conserves volume to 1e-9 as in
+    test_volume_conserved. The CG paths share one breakpoint search (the two-point
+    prediction): their event times agree to 1e-9 relative (each solve stops at rtol
+    1e-13; round-off moves a breakpoint far less than the event window). The direct path
+    searches with the Δt model of its kept factor (jwet.flow.search._model_root), so its
+    accepted Δt lies elsewhere in the same window [−1e-7, 0] of a pore volume: its event
+    times agree with CG's to 2e-6 relative (measured 4.7e-7 against the previous search;
+    the window, not round-off, sets this). It also runs the flow circuit through the
     max_degree check: ERR_DEGREE would fail the run (ERR_SOLVE)."""
     net, _, pk = nets[0.68]
     fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
@@ -535,7 +539,8 @@ def test_solver_choices_give_the_same_run(nets, ca05):
         assert abs(res.volume_error()) < 1e-9, name
         np.testing.assert_array_equal(res.event_pore, ref.event_pore, err_msg=name)
         np.testing.assert_array_equal(res.event_kind, ref.event_kind, err_msg=name)
-        np.testing.assert_allclose(res.event_time, ref.event_time, rtol=1e-9, err_msg=name)
+        rtol = 2e-6 if name.startswith("default") else 1e-9
+        np.testing.assert_allclose(res.event_time, ref.event_time, rtol=rtol, err_msg=name)
 
 
 def test_a_stopped_status_never_goes_back(nets, ca05):
@@ -562,16 +567,62 @@ def test_a_stopped_status_never_goes_back(nets, ca05):
 def test_breakpoint_search_needs_few_solves(ca05):
     """Each breakpoint is found in a few pressure solves (pinning passes included).
 
-    Measured on these runs (tiny 0.68, Ca* 0.5), mean solves per step with the two-point
-    capacitor prediction of the search (interface._predict): 140°: 5.66, 90°: 5.55, 46°:
-    6.32; before it (secant extrapolation, Illinois on max f): 8.4, 9.4, 10.4. The bounds,
-    1.15× the measured, catch a search that creeps again. Deterministic on CPU; other
-    devices may round differently."""
-    bound = {140.0: 6.5, 90.0: 6.4, 46.0: 7.3}
+    Measured on these runs (tiny 0.68, Ca* 0.5, the direct solve), mean solves per step
+    with the Δt model of each solve's kept factor (search._model_root; 8 Lanczos steps,
+    SolverOptions.subspace_dim) and the pinning passes started from the last evaluation's set:
+    140°: 2.08, 90°: 2.02, 46°: 2.46 (issue 16's target: 2.5). Before it, with the
+    two-point capacitor prediction (search._predict, still the CG path's): 5.66, 5.55,
+    6.32; before that (secant extrapolation, Illinois on max f): 8.4, 9.4, 10.4. The
+    bounds, 1.15× the measured, catch a search that creeps again. Deterministic on CPU;
+    other devices may round differently."""
+    bound = {140.0: 2.4, 90.0: 2.35, 46.0: 2.85}
     means = {theta: float(np.mean(res.solves)) for theta, res in ca05.items()}
     print("mean solves per step", means)
     for theta, mean in means.items():
         assert mean <= bound[theta], (theta, mean)
+
+
+def test_dt_model_predicts_another_solve(nets):
+    """The Δt model of one direct solve (circuit.DtModel, Eq. 3: Woodbury on the capacitor
+    links, 8 Lanczos steps of the kept factor) gives the front volumes of the solve at
+    another Δt with the same pinned set.
+
+    At the start of the tiny 0.68 drainage run (9 charging inlet pores) the model from
+    Δt₁ = min gap / Q predicts the solves at 0.5, 0.8, 1.25 and 2 Δt₁ to 1e-9 of the
+    volume change (measured 1e-13: the capacitor space is nearly all in the 8-vector
+    Krylov space), where the constant-flux extrapolation v⁰ + Δt q₁ is 0.6–2.5 % off (the
+    test would see a model that ignores the basis)."""
+    from jwet.flow import circuit as ci
+    from jwet.flow import search as se
+
+    net, _, pk = nets[0.68]
+    fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    tables = fi.pore_tables(net, fluid)
+    st = fi.init_flow(net)
+    laws = fi.pore_laws(tables, st, net)
+    roles = ci._throat_roles(net, st)
+
+    @jax.jit
+    def two(dt1, dt2):
+        pat = ci.circuit_pattern(net, laws, st, DEFAULT, roles)
+        e1 = ci._evaluate(net, laws, fluid, st, dt1, DEFAULT, roles, pat)
+        e2 = ci._evaluate(net, laws, fluid, st, dt2, DEFAULT, roles, pat, e1.pinned)
+        return e1, e2, ci.model_volumes(e1.model, st.front_volume, e1.q_front, dt2)
+
+    front = np.asarray(st.pore_state) == tr.FRONT
+    target, _, _ = se._targets(net, laws, st, DEFAULT)
+    dt1 = float(np.min(np.where(front, np.asarray(target) - np.asarray(st.front_volume), np.inf))
+                / float(fluid.injection_rate))
+    v0 = np.asarray(st.front_volume)
+    for f in (0.5, 0.8, 1.25, 2.0):
+        e1, e2, pred = two(dt1, f * dt1)
+        assert int(e1.err) == 0 and int(e2.err) == 0
+        np.testing.assert_array_equal(np.asarray(e1.pinned), np.asarray(e2.pinned))
+        v2 = np.asarray(e2.v_new)
+        change = np.abs(v2 - v0)[front].max()
+        assert np.abs(np.asarray(pred) - v2)[front].max() <= 1e-9 * change, f
+        const = v0 + f * dt1 * np.asarray(e1.q_front)
+        assert np.abs(const - v2)[front].max() > 1e-3 * change, f
 
 
 # --------------------------------------------------------------------------------------

@@ -458,3 +458,63 @@ def test_single_phase_pressure_at_ca_half_is_capillary_sized(tiny_net):
     print(f"phi0 = {phi}: single-phase inlet pressure at Ca* = 0.5: {ratio:.3f} gamma/d, "
           f"{int(sol.iterations)} CG iterations")
     assert 0.1 < ratio < 100.0
+
+
+def _capacitor_case(seed, dt):
+    """A random circuit whose first K interior lanes are capacitor links: conductance
+    C_k/Δt with a jump J_k (Eq. 1 of jwet/flow/circuit.py), K = 5."""
+    conns, g, mask = random_network(seed)
+    rng = np.random.default_rng(300 + seed)
+    inner = np.flatnonzero(mask & (conns[:, 0] < P_RANDOM) & (conns[:, 1] < P_RANDOM))[:5]
+    cap = 10.0 ** rng.uniform(-16, -14, len(inner))          # [m³/Pa], RC ~ 1e-4…1e-1 s here
+    jumps = np.zeros(len(g))
+    jumps[inner] = rng.normal(0, 50.0, len(inner))
+    g2 = g.copy()
+    g2[inner] = cap / dt
+    return conns, g2, mask, inner, cap, jumps
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_subspace_model_of_a_kept_factor(seed):
+    # solve_pressure_subspace: the solve equals solve_pressure's (the same factor: 1e-13),
+    # and the Woodbury model from its Lanczos basis predicts the solution at another Δt
+    # (the capacitor conductances C/Δt changed, nothing else): p(s) = p₁ − δ‖s₁‖Zᵀ(I+δT)⁻¹e₁.
+    # With as many Lanczos steps as capacitors (K = 5) the Krylov space is all of the
+    # capacitor space and the model is exact (1e-9 of max|p|: round-off of the small
+    # shifted solve, κ ≤ Δt₁/Δt); with 2 steps it is not (the test would see a model that
+    # ignores the basis). vmap over Δt (one handle per member) equals the sequential calls.
+    dt1 = 1e-2
+    conns, g1, mask, inner, cap, jumps = _capacitor_case(seed, dt1)
+    n, t = SPEC_RANDOM.n_nodes, len(g1)
+    root = np.sqrt(cap)
+    spec = pr.SubspaceSpec(plus=jnp.asarray(conns[inner, 0]), minus=jnp.asarray(conns[inner, 1]),
+                           weight=jnp.asarray(root), offset=jnp.asarray(root * jumps[inner]))
+    opt = pr.SolverOptions(method="direct")
+    pattern = pr.direct_pattern(jnp.asarray(conns), SPEC_RANDOM)
+
+    def sub(gg, dim):
+        return pr.solve_pressure_subspace(jnp.asarray(conns), gg, SPEC_RANDOM, spec, dim, throat_mask=jnp.asarray(mask),
+                                          node_mask=jnp.ones(n, bool), sources=jnp.zeros(n), jumps=jnp.asarray(jumps),
+                                          inlet_rate=Q, options=opt, pattern=pattern)
+
+    one = solve_random(conns, g1, mask, jumps=jumps, options=opt, pattern=pattern)
+    for dim, exact in ((5, True), (2, False)):
+        sol, basis = sub(jnp.asarray(g1), dim)
+        p1 = np.asarray(sol.pressure)
+        scale = np.abs(p1).max()
+        assert np.abs(p1 - np.asarray(one.pressure)).max() <= 1e-13 * scale
+        for dt in (0.3 * dt1, 2.5 * dt1):
+            g2 = g1.copy()
+            g2[inner] = cap / dt
+            ref = np.asarray(solve_random(conns, g2, mask, jumps=jumps, options=opt, pattern=pattern).pressure)
+            delta = 1.0 / dt - 1.0 / dt1
+            y = np.linalg.solve(np.eye(dim) + delta * np.asarray(basis.projected), np.eye(dim)[0])
+            pred = p1 - delta * float(basis.start_norm) * (np.asarray(basis.solves).T @ y)
+            err = np.abs(pred - ref).max() / np.abs(ref - p1).max()
+            assert (err <= 1e-9) if exact else (err > 1e-6), (dim, dt, err)
+    gs = jnp.asarray(np.stack([g1, g1 * np.where(np.isin(np.arange(t), inner), 2.0, 1.0)]))
+    sols, bases = jax.vmap(lambda gg: sub(gg, 5))(gs)
+    for k in range(2):
+        s_k, b_k = sub(gs[k], 5)
+        np.testing.assert_allclose(np.asarray(sols.pressure[k]), np.asarray(s_k.pressure), rtol=1e-13, atol=0)
+        np.testing.assert_allclose(np.asarray(bases.projected[k]), np.asarray(b_k.projected), rtol=1e-12, atol=0)
