@@ -9,9 +9,15 @@ throat entry pressures P_e = γ(κ_burst − 2cosθ/h) (touching throats 2/w_flo
 Agreement: the invaded set at jwet's breakthrough against OpenPNM's pores invaded up to its
 first outlet-attached pore.
 
-    python benchmarks/flow_events.py [--theta 140]
+The moving-capacitor dynamics (``--dynamic-steps N``): breakpoints per second and pressure
+solves per breakpoint of the default search (the Δt model of each direct solve) side by
+side with the previous search (``subspace_dim=0``, the two-point prediction) on the same
+steps from the same start, and one circuit solve per solver path against spsolve.
 
-Writes benchmarks/results/flow_events.json.
+    python benchmarks/flow_events.py [--theta 140] [--dynamic-steps 32] [--dynamic-only]
+
+Writes benchmarks/results/flow_events.json (``--dynamic-only``: only its ``dynamic`` part,
+the quasi-static fields kept from the file already there and marked as such).
 """
 
 from __future__ import annotations
