@@ -49,11 +49,18 @@ def reachable_pores(net, st: fi.FlowState, options: CouplingOptions) -> np.ndarr
     ids = np.flatnonzero(reach & mask & (state != tr.INVADED) & (state != tr.TRAPPED))
     if ids.size == 0:
         ids = np.array([0])
-    pow2 = lambda n: 1 << int(np.ceil(np.log2(max(n, 1))))  # noqa: E731
-    k = max(min(pow2(max(p // 4, 64)), 512), pow2(ids.size))
+    k = table_rows(p, ids.size)
     if k >= p:
         return np.arange(p, dtype=np.int32)
     return np.concatenate([ids, np.full(k - ids.size, ids[0])]).astype(np.int32)
+
+
+def table_rows(n_pores: int, n_reachable: int) -> int:
+    """The padded row count of :func:`reachable_pores` for ``n_reachable`` rows: a power of
+    two, at least min(2^⌈log2 P/4⌉, 512); ``n_pores`` (all rows) when that reaches P."""
+    pow2 = lambda n: 1 << int(np.ceil(np.log2(max(n, 1))))  # noqa: E731
+    k = max(min(pow2(max(n_pores // 4, 64)), 512), pow2(n_reachable))
+    return n_pores if k >= n_pores else k
 
 
 def _tick(times: dict, name: str, t0: float) -> float:

@@ -3,12 +3,16 @@
 docs/coupling.md, "The staggered quasi-static scheme" (steps 1–5); docs/model.md §R6.
 
 :func:`coupled_step` is a function of the members' states: it returns new states and
-changes none (tested: the same input twice gives identical outputs). The flow advance of
-all running members is one call (``flow_chunk``; vmapped over the stacked states when
-B > 1, the batch axis sharded over the devices JAX sees when B is a multiple of their
-count: :mod:`.sharding`), and so is their relaxation (:func:`jwet.grains.batch.batch_relax`).
-The network follow-up (:mod:`.follow`) runs member by member. A member whose layer fails
-gets status FAILED, its error bit and a one-line reason; the others go on.
+changes none (tested: the same input twice gives identical outputs). Between
+re-triangulations the whole step of all running members is one jitted function
+(:func:`jwet.coupling.device_step.device_step`: flow advance, loads, relaxation, geometry,
+gather, ledger, trigger, table refresh; vmapped over the stacked states when B > 1, the
+batch axis sharded over the devices JAX sees when B is a multiple of their count:
+:mod:`.sharding`); the host reads its flags once and steps in only for a re-triangulation
+(:func:`after_relax` → :func:`jwet.coupling.follow.follow_grains`, whose triangulation and
+remap run on the host). :func:`host_step` is the same step with the host driving each
+piece (the drag mobility, and the re-allocation of an overflowed neighbour list). A member
+whose layer fails gets status FAILED, its error bit and a one-line reason; the others go on.
 """
 
 from __future__ import annotations
@@ -176,11 +180,67 @@ def _failure_bit(err: Exception) -> int:
     return int(CouplingError.OTHER)
 
 
-def coupled_step(system: System, states: list[CoupledState], options: CouplingOptions, capacity=None, *,
-                 shard: bool = True):
+def coupled_step(system: System, states: list[CoupledState], options: CouplingOptions, room=None, *,
+                 shard: bool = True, fused: bool = True):
     """One coupling step of the members ``states`` (all RUNNING; module docstring).
+
+    ``fused`` (default): the step is :func:`jwet.coupling.device_step.device_step`, one
+    jitted function of the stacked states; the host steps in only where its flags say so
+    (a re-triangulation or an inverted pore: :func:`after_relax` follows the grains there;
+    more reachable table rows than compiled: the refresh again). The drag mobility and an
+    overflowed neighbour list take the host path, :func:`host_step` (also ``fused=False``).
+    ``room``: the :class:`~jwet.coupling.device_step.StepRoom` the previous step returned.
     ``shard``: the batch axis over the devices where it applies (:mod:`.sharding`).
-    Returns ([MemberStep] in the order of ``states``, event capacity for the next step)."""
+    Returns ([MemberStep] in the order of ``states``, StepRoom for the next step)."""
+    from jwet.coupling.device_step import StepRoom, run_device_step
+
+    room = StepRoom() if room is None else room
+    if fused and options.mobility == "quasistatic":
+        t = _time.perf_counter()
+        ran = run_device_step(system, states, options, room, shard)
+        if ran is not None:
+            return _from_device(system, states, options, *ran, share=(_time.perf_counter() - t) / len(states))
+    steps, capacity = host_step(system, states, options, room.capacity, shard=shard)
+    return steps, room._replace(capacity=capacity)
+
+
+def _from_device(system, states, options, out, flags, room, share: float):
+    """The members' steps from :func:`~jwet.coupling.device_step.run_device_step`'s output."""
+    from jwet.coupling.device_step import _member, relax_result
+    from jwet.coupling.follow import reachable_pores, table_rows
+
+    batched = len(states) > 1
+    p = states[0].net.n_pores
+    need = int(flags.reachable.max(initial=0))
+    steps = []
+    for k in range(len(states)):
+        times = {"step": share}
+        after, rec = _member(out.after_flow, k, batched), _member(out.record, k, batched)
+        res, reason, error = None, "", None
+        c = after
+        if flags.moves[k]:
+            res = relax_result(flags, k, options)
+            gstate = _member(out.final.grain_state, k, batched)
+            try:
+                if res.outcome == dyn.RelaxOutcome.FAILED or flags.inverted[k] or flags.retriangulate[k]:
+                    c = after_relax(system, after, gstate, res, options, times)     # the host follows
+                else:
+                    c = _member(out.final, k, batched)
+                    if flags.reachable[k] > room.rows and room.rows < p:         # rows past the compiled ones
+                        c = dataclasses.replace(c, tables=fi.refresh_tables(
+                            c.net, c.fluid, c.tables, reachable_pores(c.net, c.flow, options), options.flow))
+            except (SimulationError, ValueError) as err:      # this member stops and reports
+                reason, error = (str(err) if isinstance(err, SimulationError) else f"{type(err).__name__}: {err}"), err
+        c = _settled(c, _failure_bit(error) if error is not None else 0)
+        steps.append(MemberStep(c, rec, res, reason, error, times))
+    return steps, room._replace(rows=max(room.rows, table_rows(p, need)))
+
+
+def host_step(system: System, states: list[CoupledState], options: CouplingOptions, capacity=None, *,
+              shard: bool = True):
+    """One coupling step of the members ``states`` with the host driving each piece (the
+    flow, the relaxation, the network follow-up as separate jitted calls; the drag mobility
+    and the recovery of an overflowed neighbour list). Returns ([MemberStep], event capacity)."""
     times = [dict() for _ in states]
     t = _time.perf_counter()
     flows, records, capacity = advance_flow(states, options, capacity, shard)

@@ -76,6 +76,50 @@ def test_the_coupled_step_is_pure(tiny_packings):
     assert not np.array_equal(np.asarray(one.state.grain_state.position), np.asarray(c.state.grain_state.position))
 
 
+def test_the_fused_step_is_one_program_with_no_host_callback(tiny_packings):
+    """Between re-triangulations the coupled step is one jitted function of the state
+    (device_step): tracing it gives one program whose jaxpr holds no host callback
+    (pure_callback, io_callback: the triangulation's host forms), so nothing of the step
+    crosses to the host but the flags read after it."""
+    from jwet.coupling.device_step import device_step
+    from jwet.coupling.follow import table_rows
+
+    pk = tiny_packings[0.68]
+    fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    c = sim.init_coupled(pk, fluid, options=OPTIONS)
+    rows = table_rows(c.state.net.n_pores, 0)
+    jaxpr = jax.make_jaxpr(lambda s: device_step(c.system, s, OPTIONS, 4 * OPTIONS.max_flow_steps, rows, False))(
+        c.state)
+    text = str(jaxpr)
+    assert len(jaxpr.jaxpr.eqns) == 1 and "while" in text            # one jitted call, its loops inside
+    assert "callback" not in text
+
+
+def test_the_fused_step_equals_the_host_driven_step(tiny_packings):
+    """Two coupling steps through device_step and through host_step (the same pieces as
+    separate jitted calls, the host reading flags between them) from the same state: the
+    same invasions and statuses, P_inj to 1e-12 relative and positions to 1e-13 m. Not bit
+    for bit: XLA fuses the one program otherwise than the separate calls, and 300 DEM steps
+    of a loose pack grow that rounding (measured: see the assertion values)."""
+    pk = tiny_packings[0.68]
+    fluid = fi.paper_fluids(140.0, fi.rate_for_capillary_number(0.5, pk.scene))
+    c = sim.init_coupled(pk, fluid, options=OPTIONS)
+    out = {}
+    for fused in (True, False):
+        states, room = [c.state], None
+        for _ in range(2):
+            steps, room = sim.coupled_step(c.system, states, OPTIONS, room, fused=fused)
+            states = [s.state for s in steps]
+        out[fused] = states[0]
+    a, b = out[True], out[False]
+    assert int(a.flow.n_invaded) == int(b.flow.n_invaded) and int(a.status) == int(b.status)
+    assert int(a.relax_steps) == int(b.relax_steps)
+    np.testing.assert_allclose(float(a.flow.inlet_pressure), float(b.flow.inlet_pressure), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(a.grain_state.position), np.asarray(b.grain_state.position),
+                               rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(np.asarray(a.flow.pore_state), np.asarray(b.flow.pore_state))
+
+
 @pytest.fixture(scope="module")
 def mixed_batch(tiny_packings):
     """Two members padded to one size with different grain counts (φ0 0.84: 222 grains, φ0
