@@ -149,7 +149,7 @@ def main(argv=None) -> int:
         result["scenes"].append(bench_scene(name, args.batches, args.steps, log,
                                             on_row=lambda rows, name=name: write(rows, name)))
         write()
-    log(f"wrote {args.out} ({result['wall_s']:.0f} s)")
+    log(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
     return 0
 
 

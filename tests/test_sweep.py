@@ -302,3 +302,25 @@ def test_a_member_that_fails_reports_while_the_others_finish(tiny_packings, tmp_
     np.testing.assert_array_equal(rec.status, [int(RunStatus.STEP_CAP), int(RunStatus.FAILED)])
     assert "packing: phi0 = 0.8 cannot be reached" in rec.reasons[1] and sorted(rec.members) == [0]
     assert "1 coupling-step cap reached, 1 failed" in capsys.readouterr().out
+
+
+def test_a_member_whose_run_fails_reports_while_the_others_finish(tiny_packings, tmp_path, capsys):
+    """A member of a valid but impossibly soft material (G = 1 mPa, accepted: G > 0) cannot
+    carry the pore pressures: inside its first relaxation an overlap passes half a grain
+    radius (the grains' error bit) and the member ends ``failed``, the reason in the file;
+    its batch-mate (G = 50 MPa) runs to the step cap in the same batched call; ``jwet
+    sweep`` exits 2 (a failed member)."""
+    from jwet.cli import main
+
+    doc = {**GRID, "grid": {"contact_angle": 140.0, "phi0": 0.84, "seed": 7, "shear_modulus": [50e6, 1e-3]}}
+    g = tmp_path / "g.toml"
+    g.write_text(_toml(doc))
+    out = tmp_path / "S"
+    _seed_cache(out, grid_from_dict(doc), tiny_packings[0.84])
+    assert main(["sweep", str(g), "--out", str(out), "-q"]) == 2
+    rec = sfile.load(out / "sweep.h5")
+    np.testing.assert_array_equal(rec.status, [int(RunStatus.STEP_CAP), int(RunStatus.FAILED)])
+    np.testing.assert_array_equal(rec.steps_done, [STEPS, 1])
+    assert "grain relaxation failed at coupling step 1" in rec.reasons[1] and "overlap" in rec.reasons[1]
+    assert sorted(rec.members) == [0, 1]            # the failed member's record is in the file too
+    assert "1 coupling-step cap reached, 1 failed" in capsys.readouterr().out

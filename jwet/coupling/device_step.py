@@ -133,15 +133,27 @@ def _one(fn):
     return fn
 
 
+def step_key(system: System, options: CouplingOptions):
+    """(system, options) as :func:`device_step` compiles them: the DEM step left out of the
+    system (it is an argument) and the options it does not read set to their defaults, so
+    that runs differing only there (a step cap, a measure interval, a sweep batch's DEM
+    step) share one compiled program."""
+    keep = {f: getattr(options, f) for f in ("invasions_per_step", "max_flow_steps", "relax_tolerance",
+                                                "max_relax_steps", "frozen", "flow")}
+    return dataclasses.replace(system, dt=0.0), CouplingOptions(**keep)
+
+
 @functools.partial(jax.jit, static_argnames=("system", "options", "capacity", "rows", "batched"))
 def device_step(system: System, states: CoupledState, options: CouplingOptions, capacity: int, rows: int,
-                batched: bool = True) -> DeviceStep:
+                batched: bool = True, dt=None) -> DeviceStep:
     """One coupling step of ``states`` between re-triangulations (module docstring): stacked
     states with a leading axis B (``batched``) or one member's state (no batch axis: the
     flow chunk and the relaxation are then the unbatched functions, so that a frozen run
     repeats the rigid driver's flow bit for bit). ``capacity``: the flow's event capacity;
     ``rows``: the table rows refreshed (a power of two, or P for all). Quasi-static
-    mobility only (``options.mobility == "quasistatic"``)."""
+    mobility only (``options.mobility == "quasistatic"``). ``dt``: the DEM step [s]
+    (default ``system.dt``; :func:`step_key` passes it apart)."""
+    dt = system.dt if dt is None else dt
     vm = jax.vmap if batched else _one
     flows, records = vm(lambda c: _stepped_flow(c, options, capacity))(states)
     loaded = vm(lambda c, st: _loaded(system, c, st))(states, flows)
@@ -156,10 +168,10 @@ def device_step(system: System, states: CoupledState, options: CouplingOptions, 
         return DeviceStep(loaded, loaded, records, flags)
     max_steps = max(options.max_relax_steps, 1)
     if batched:
-        gs = batch_relax_chunk(system.dem, loaded.grain_state, loaded.grains, loaded.material, system.dt,
+        gs = batch_relax_chunk(system.dem, loaded.grain_state, loaded.grains, loaded.material, dt,
                                max_steps, options.relax_tolerance, loaded.load, None, moves)
     else:
-        gs = dyn.relax_chunk(system.dem, loaded.grain_state, loaded.grains, loaded.material, system.dt,
+        gs = dyn.relax_chunk(system.dem, loaded.grain_state, loaded.grains, loaded.material, dt,
                              jnp.where(moves, max_steps, 0), options.relax_tolerance, loaded.load)
     final, inverted, trigger, reach = vm(
         lambda c, g, s0: _followed(system, c, g, s0, options, rows))(loaded, gs, states.grain_state.step)
@@ -212,8 +224,10 @@ def run_device_step(system: System, states: list[CoupledState], options: Couplin
     stacked = shard_batch(jax.tree.map(lambda *a: jnp.stack(a), *states), shard) if batched else states[0]
     cap = 4 * options.max_flow_steps if room.capacity is None else int(room.capacity)
     rows = table_rows(states[0].net.n_pores, 0) if room.rows is None else int(room.rows)
+    key_system, key_options = step_key(system, options)
+    dt = jnp.asarray(system.dt, states[0].grain_state.position.dtype)
     while True:
-        out = device_step(system, stacked, options, cap, rows, batched)
+        out = device_step(key_system, stacked, key_options, cap, rows, batched, dt)
         flow_err, flags = jax.device_get((out.after_flow.flow.error, out.flags))
         if cap >= EVENT_LIMIT or not np.any(np.asarray(flow_err) & fi.ERR_EVENT_LOG):
             break

@@ -2,14 +2,15 @@
 .gather, .ledger, .sharding) on the tiny scene, a few coupling steps each.
 
 * the device gather equals the host gather of jwet.coupling.rigid_network;
-* the coupled step is a pure function of the state (same input, same output; input untouched);
+* the coupled step is a pure function of the state (same input, same output; input
+  untouched), one jitted program with no host callback, equal to the host-driven step;
 * a batch of members with different grain counts and different materials equals its
   members run one by one;
-* a failing member reports (status FAILED, its error bit and reason) while the others finish;
+* a failing member (a valid material its grains cannot carry the load with) reports
+  (status FAILED, its error bit and reason) while the others finish;
 * the batch sharded over two (forced host) devices equals the unsharded batch.
 """
 
-import dataclasses
 import json
 import os
 import subprocess
@@ -29,7 +30,6 @@ from jwet.coupling.state import CouplingError
 from jwet.flow import driver
 from jwet.flow import interface as fi
 from jwet.params import GrainMaterial
-from jwet.validate import InputError
 from jwet.status import RunStatus
 
 #: Few short relaxations: the checks are about how the pieces are held, not the physics.
@@ -95,6 +95,7 @@ def test_the_fused_step_is_one_program_with_no_host_callback(tiny_packings):
     assert "callback" not in text
 
 
+@pytest.mark.slow   # compiles the step twice (one program, and the host path's pieces): minutes on 2 cores
 def test_the_fused_step_equals_the_host_driven_step(tiny_packings):
     """Two coupling steps through device_step and through host_step (the same pieces as
     separate jitted calls, the host reading flags between them) from the same state: the
@@ -120,15 +121,24 @@ def test_the_fused_step_equals_the_host_driven_step(tiny_packings):
     np.testing.assert_array_equal(np.asarray(a.flow.pore_state), np.asarray(b.flow.pore_state))
 
 
+#: A valid material whose grains cannot hold the fluid's load: G and ρ both 1e-6 of the
+#: paper's (the same Rayleigh time, so the batch keeps its DEM step) make the pore
+#: pressures a million times larger against the contact stiffness and the grain inertia;
+#: the first relaxation drives an overlap past half a radius in a few DEM steps (the
+#: grains' EXCESSIVE_OVERLAP bit), inside the run.
+SOFT = GrainMaterial(shear_modulus=50.0, density=1.04e-3)
+
+
 @pytest.fixture(scope="module")
 def mixed_batch(tiny_packings):
-    """Two members padded to one size with different grain counts (φ0 0.84: 222 grains, φ0
-    0.68: 180) and different materials (G 50 and 100 MPa), run as one batch and one by one
-    (each member alone through the same loop, at the same padded layout and time step)."""
-    pks = [tiny_packings[0.84], tiny_packings[0.68]]
+    """Three members padded to one size: different grain counts (φ0 0.84: 222 grains, φ0
+    0.68: 180) and different materials (G 50 and 100 MPa, and SOFT, which fails), run as
+    one batch and one by one (each member alone through the same loop, at the same padded
+    layout and time step)."""
+    pks = [tiny_packings[0.84], tiny_packings[0.68], tiny_packings[0.84]]
     q = fi.rate_for_capillary_number(0.5, pks[0].scene)
-    fluids = driver.stack_fluids([fi.paper_fluids(t, q) for t in (140.0, 120.0)])
-    mats = [GrainMaterial(), GrainMaterial(shear_modulus=100e6)]
+    fluids = driver.stack_fluids([fi.paper_fluids(t, q) for t in (140.0, 120.0, 140.0)])
+    mats = [GrainMaterial(), GrainMaterial(shear_modulus=100e6), SOFT]
     members = sim.init_padded(pks, fluids, mats, OPTIONS)
     batch = sim.run_members(members, OPTIONS)
     alone = [sim.run_members([m], OPTIONS)[0] for m in members]
@@ -136,39 +146,40 @@ def mixed_batch(tiny_packings):
 
 
 def test_a_batch_of_packings_and_materials_equals_its_members_alone(mixed_batch):
-    """Same step count and invasions; P_inj to 1e-10 relative and grain positions to 1e-12 m:
-    the batched flow (vmapped flow_chunk) and relaxation (batch_relax, the materials stacked
-    per member) sum in another order than the single calls, so the members agree to
-    round-off grown by the relaxations, not bit for bit."""
+    """Same step count, status and invasions; P_inj to 1e-10 relative and grain positions
+    to 1e-12 m: the batched flow (vmapped flow_chunk) and relaxation (batch_relax_chunk,
+    the materials stacked per member) sum in another order than the single calls, so the
+    members agree to round-off grown by the relaxations, not bit for bit. The failing
+    member fails alone as in the batch."""
     pks, mats, batch, alone = mixed_batch
     for pk, mat, b, a in zip(pks, mats, batch, alone):
         assert int(np.asarray(b.final.grains.active).sum()) == pk.n_grains
         assert float(b.final.material.shear_modulus) == mat.shear_modulus
-        assert b.final.step == a.final.step == OPTIONS.max_coupling_steps
+        assert b.final.step == a.final.step and b.status is a.status
         np.testing.assert_array_equal(b.n_invaded, a.n_invaded)
         np.testing.assert_allclose(b.inlet_pressure, a.inlet_pressure, rtol=1e-10)
-        np.testing.assert_allclose(np.asarray(b.final.grain_state.position),
-                                   np.asarray(a.final.grain_state.position), rtol=0, atol=1e-12)
+        if b.status is RunStatus.STEP_CAP:
+            np.testing.assert_allclose(np.asarray(b.final.grain_state.position),
+                                       np.asarray(a.final.grain_state.position), rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(raises=InputError, strict=True,
-                   reason="FluidProperties now refuses a NaN viscosity when it is built (issue 21), so this "
-                          "test can no longer make its failing member that way; it needs another trigger (open)")
-def test_a_failing_member_reports_while_the_others_finish(tiny_packings):
-    """A member whose defending fluid has viscosity NaN (its pressure solve cannot be
-    finite) fails at its first flow advance: status FAILED, the flow's error bit in the
-    state, a reason naming the flow and its error; the other member runs on to the step
-    cap. The statuses stack into one int array."""
-    pk = tiny_packings[0.84]
-    q = fi.rate_for_capillary_number(0.5, pk.scene)
-    bad = dataclasses.replace(fi.paper_fluids(120.0, q), viscosity_defending=float("nan"))
-    fluids = driver.stack_fluids([fi.paper_fluids(140.0, q), bad])
-    good, failed = sim.simulate_batch(pk, fluids, options=OPTIONS)
-    assert good.status is RunStatus.STEP_CAP and good.final.step == OPTIONS.max_coupling_steps
-    assert failed.status is RunStatus.FAILED and "two-phase flow failed at coupling step 1" in failed.reason
-    assert int(failed.final.state.error) & CouplingError.FLOW and failed.final.step == 1
-    statuses = jnp.stack([good.final.state.status, failed.final.state.status])
-    assert statuses.dtype == jnp.int32 and statuses.tolist() == [RunStatus.STEP_CAP, RunStatus.FAILED]
+def test_a_failing_member_reports_while_the_others_finish(mixed_batch):
+    """The SOFT member fails inside its first coupling step (valid input: the run, not the
+    input check, finds it): status FAILED, the GRAINS bit in the coupling error, a reason
+    naming the relaxation and the overlap (its state is the one before the failed
+    relaxation: the grains are not taken); the
+    other two members run on to the step cap. The statuses stack into one int array."""
+
+    _, _, batch, _ = mixed_batch
+    *good, failed = batch
+    for g in good:
+        assert g.status is RunStatus.STEP_CAP and g.final.step == OPTIONS.max_coupling_steps
+    assert failed.status is RunStatus.FAILED and failed.final.step == 1
+    assert "grain relaxation failed at coupling step 1" in failed.reason and "overlap" in failed.reason
+    assert int(failed.final.state.error) == CouplingError.GRAINS
+    statuses = jnp.stack([r.final.state.status for r in batch])
+    assert statuses.dtype == jnp.int32
+    assert statuses.tolist() == [RunStatus.STEP_CAP, RunStatus.STEP_CAP, RunStatus.FAILED]
 
 
 _SHARDED = textwrap.dedent("""
