@@ -4,7 +4,7 @@ Burst-only drainage (θ = 140°) on a rigid packing of the paper scene if cached
 (benchmarks/.cache/packing_paper_0.84.h5), else the 'medium' one. jwet: jwet.flow.quasistatic
 (threshold table + lax.while_loop with trapping after every invasion), timed after
 compilation; OpenPNM 3.x InvasionPercolation on the same network (jwet.network.export),
-throat entry pressures P_e = γ(κ_burst − 2cosθ/h) (touching throats 2/w_floor of the pair, inlet throats
+throat entry pressures P_e = γ(κ_burst − 2cosθ/h) (touching throats −2cosθ/w_floor of the pair, docs/model.md R4.4; inlet throats
 1/R_in: jwet's choices), without trapping and with OpenPNM's post-hoc apply_trapping.
 Agreement: the invaded set at jwet's breakthrough against OpenPNM's pores invaded up to its
 first outlet-attached pore.
@@ -37,8 +37,8 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 
 from jwet.coupling import rigid_network
-from jwet.flow import capillary as cap
 from jwet.flow import quasistatic as qs
+from jwet.flow.throats import throat_curvature
 from jwet.io import load_packing
 from jwet.network import (
     bead_floor_aperture,
@@ -62,11 +62,12 @@ def openpnm_entry_pressures(d, net_pores, spec, topo, positions, radii, theta, g
     t_out = np.asarray(topo.throat_outlet)[tmask]
     u, v = np.clip(tv[:, 0], 0, None), np.clip(tv[:, 1], 0, None)
     dist = np.linalg.norm(pos[u] - pos[v], axis=1)
-    kb = np.asarray(cap.burst_curvature(dist, rad[u], rad[v], theta))
     touching = (tv[:, 0] < spec.n_grains) & (tv[:, 1] < spec.n_grains) & (d["throat.width"] <= 0)
     grains = (tv[:, 0] >= 0) & (tv[:, 1] >= 0) & (tv[:, 0] < spec.n_grains) & (tv[:, 1] < spec.n_grains)
-    floor = 2.0 / bead_floor_aperture(np.minimum(0.5 * (rad[u] + rad[v]), 0.5 * spec.gap), spec.gap)
-    kb = np.where(touching, floor, np.where(grains & ~t_in & ~t_out, np.minimum(kb, floor), kb))
+    # jwet's throat law (docs/model.md R4.4): the burst, or the floor law -2cos(theta)/w_floor
+    # between touching or nearly touching grains, w_floor of the pair by Eq. (2)/(2b).
+    wf = np.where(grains & ~t_in & ~t_out, np.asarray(bead_floor_aperture(0.5 * (rad[u] + rad[v]), spec.gap)), 0.0)
+    kb = np.asarray(throat_curvature(dist, rad[u], rad[v], wf, theta, touching & grains))
     kb = np.where(t_in, 1.0 / spec.inner_radius, kb)
     kb = np.where(t_out, -1e12, kb)          # outlet boundary pores: no threshold (breakthrough)
     return gamma * (kb - 2.0 * np.cos(np.deg2rad(theta)) / spec.gap)

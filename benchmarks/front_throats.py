@@ -10,8 +10,8 @@ the snapshots of a run record (``jwet run`` → run.h5, or benchmarks/.cache/run
 * their width w = |c_i − c_j| − R_i − R_j, and the fraction that are closed (w ≤ 0: the grains
   touch);
 * their entry pressure P*_entry = P/(γ/d) = d (κ + 2|cos θ|·sgn/h): κ the burst curvature of
-  an open pair capped at the floor value 2/w_floor, κ = 2/w_floor for a touching pair
-  (:mod:`jwet.flow.quasistatic`, docs/model.md); the out-of-plane term −2 cos θ / h;
+  an open pair, or the floor law −2 cos θ / w_floor for a touching or nearly touching pair
+  (:func:`jwet.flow.throats.throat_curvature`, docs/model.md R4.4); the out-of-plane term −2 cos θ / h;
 * next to P*_inj, the largest inlet pressure of the flow steps since the previous snapshot.
 
 Burst only: touch and overlap (cooperative) events can lower a pore's threshold, so the
@@ -38,9 +38,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from jwet.flow.capillary import burst_curvature  # noqa: E402
 from jwet.flow.trapping import INVADED  # noqa: E402
 from jwet.network.conductance import bead_floor_aperture  # noqa: E402
+from jwet.flow.throats import throat_curvature  # noqa: E402
 
 HERE = Path(__file__).parent
 #: γ [N/m] of records written before run.h5 stored it (the paper's; every run so far used it)
@@ -74,11 +74,9 @@ def front_throats(positions, radii, triangles, states, theta, gap, mean_diameter
     i, j = np.array(pairs).T
     dij = np.linalg.norm(positions[i] - positions[j], axis=1)
     width = dij - radii[i] - radii[j]
-    w_floor = np.asarray(bead_floor_aperture(np.minimum(0.5 * (radii[i] + radii[j]), 0.5 * gap), gap))
-    kappa_floor = 2.0 / w_floor
-    kappa_burst = np.asarray(burst_curvature(dij, radii[i], radii[j], theta))
+    w_floor = np.asarray(bead_floor_aperture(0.5 * (radii[i] + radii[j]), gap))
     closed = width <= 0
-    kappa = np.where(closed, kappa_floor, np.minimum(kappa_burst, kappa_floor))
+    kappa = np.asarray(throat_curvature(dij, radii[i], radii[j], w_floor, theta, closed))
     entry = mean_diameter * (kappa - 2.0 * np.cos(np.radians(theta)) / gap)
     mid = np.linalg.norm(0.5 * (positions[i] + positions[j]), axis=1)
     return {"width": width, "closed": closed, "entry_star": entry, "radius_mid": mid}
@@ -121,7 +119,7 @@ def main(argv=None):
         })
     doc = {"benchmark": "front_throats", "date": time.strftime("%Y-%m-%d %H:%M:%S"), "run": str(args.run),
            "scene": scene["name"], "theta": theta, "phi0": phi0, "dtype": "float64",
-           "floor_entry_star_mean_pair": float(d * (2.0 / bead_floor_aperture(0.5 * d, h) - 2 * np.cos(np.radians(theta)) / h)),
+           "floor_entry_star_mean_pair": float(d * (-2.0 * np.cos(np.radians(theta)) / bead_floor_aperture(0.5 * d, h) - 2 * np.cos(np.radians(theta)) / h)),
            "seconds": time.perf_counter() - t0, "snapshots": rows}
     out = HERE / "results" / "regimes"
     out.mkdir(parents=True, exist_ok=True)

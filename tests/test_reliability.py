@@ -326,11 +326,23 @@ def test_fluids_refuse_bad_values(build, needle):
     assert needle in str(info.value) and "\n" not in str(info.value)
 
 
-def test_coupling_options_refuse_no_steps():
+@pytest.mark.parametrize("field, value, needle", [
+    ("max_coupling_steps", 0, "max_coupling_steps = 0 (from CouplingOptions)"),
+    ("relax_tolerance", float("nan"), "relax_tolerance = nan (from CouplingOptions)"),
+    ("relax_tolerance", 0.0, "relax_tolerance = 0 (from CouplingOptions)"),
+    ("invasions_per_step", 0, "invasions_per_step = 0 (from CouplingOptions)"),
+    ("time_step", -1e-7, "time_step = -1e-07 s (from CouplingOptions)"),
+    ("measure_every", 0, "measure_every = 0 (from CouplingOptions)"),
+    ("mobility", "fast", "mobility = 'fast' (from CouplingOptions)"),
+])
+def test_coupling_options_refuse_bad_values(field, value, needle):
+    """Every field is checked when built, in one line naming the value and its source
+    (relax_tolerance = nan was accepted before)."""
     from jwet.coupling.simulate import CouplingOptions
 
-    with pytest.raises(InputError, match="max_coupling_steps = 0"):
-        CouplingOptions(max_coupling_steps=0)
+    with pytest.raises(InputError) as info:
+        CouplingOptions(**{field: value})
+    assert needle in str(info.value) and "\n" not in str(info.value)
 
 
 # --------------------------------------------------------------------------------------

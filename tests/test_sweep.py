@@ -136,6 +136,8 @@ def test_sweep_reports_every_member_and_its_progress(straight):
     assert [(e.batch, e.done) for e in ends] == [(0, 2), (1, 4)]
 
 
+@pytest.mark.slow   # 403 s on 2 loaded cores (2026-12-21); the default run keeps the coupled-level check
+                    # tests/coupling/test_coupled_batch.py::test_a_batch_of_packings_and_materials_equals_its_members_alone
 def test_batched_members_equal_the_members_run_one_by_one(straight, tiny_packings):
     """Each member of the sweep equals jwet.coupling.simulate of that member alone, with the
     options its record holds (the batch's DEM time step): same step count and invasion

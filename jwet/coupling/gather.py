@@ -53,7 +53,7 @@ def gather_network(topology, geometry, positions, radii, spec) -> FlowNetwork:
     rp = rad[pv]
     r_mean = 0.5 * (rp[:, jnp.array([1, 2, 0])] + rp[:, jnp.array([2, 0, 1])])   # the two grains of throat m
     gap = float(spec.gap)
-    wf = bead_floor_aperture(jnp.minimum(r_mean, 0.5 * gap), gap)
+    wf = bead_floor_aperture(r_mean, gap)       # Eq. (2), or (2b) for pairs larger than the gap (docs/model.md R4.4)
     vg = grain_ids(pv, spec) >= 0
     wf = jnp.where(vg[:, jnp.array([1, 2, 0])] & vg[:, jnp.array([2, 0, 1])] & (nb >= 0), wf, 0.0)
     inv = InvasionNetwork(centres=pos[pv], radii=rp, neighbors=nb, closed=closed, floor_width=wf,

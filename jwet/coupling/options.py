@@ -52,19 +52,24 @@ class CouplingOptions:
     flow: fi.FlowOptions = field(default_factory=fi.FlowOptions)
 
     def __post_init__(self):
-        if self.invasions_per_step < 1:
-            raise ValueError("invasions_per_step must be >= 1")
-        if self.max_relax_steps < 0 or self.relax_chunk < 1:
-            raise ValueError("max_relax_steps must be >= 0 and relax_chunk >= 1")
-        if self.max_coupling_steps < 1:
-            from jwet.validate import InputError
+        from jwet.validate import InputError, check_int, check_range
 
-            raise InputError(f"max_coupling_steps = {self.max_coupling_steps} must be >= 1 (a run of no step "
-                             "has nothing to record)")
+        src = "CouplingOptions"
+        check_int("invasions_per_step", self.invasions_per_step, 1, source=src)
+        check_int("max_flow_steps", self.max_flow_steps, 1, source=src)
+        check_int("mobility_substeps", self.mobility_substeps, 1, source=src)
+        check_int("max_relax_steps", self.max_relax_steps, 0, source=src)
+        check_int("relax_chunk", self.relax_chunk, 1, source=src)
+        check_int("measure_every", self.measure_every, 1, source=src)
+        check_range("relax_tolerance", self.relax_tolerance, 0.0, None, lo_open=True, source=src)
+        if self.time_step is not None:
+            check_range("time_step", self.time_step, 0.0, None, lo_open=True, unit="s", source=src)
+        try:
+            check_int("max_coupling_steps", self.max_coupling_steps, 1, source=src)
+        except InputError as err:
+            raise InputError(f"{err} (a run of no step has nothing to record)") from None
         if self.mobility not in ("drag", "quasistatic"):
-            raise ValueError(f"mobility must be 'drag' or 'quasistatic', got {self.mobility!r}")
-        if self.mobility_substeps < 1:
-            raise ValueError("mobility_substeps must be >= 1")
+            raise InputError(f"mobility = {self.mobility!r} (from {src}): must be 'drag' or 'quasistatic'")
 
 
 #: Re-triangulations allowed within one coupling step (grains that travel far in one relaxation).

@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 
 #: Water and oil of the paper [Pa·s].
@@ -75,8 +76,11 @@ def bead_floor_aperture(radius, gap):
 
 
 def default_floor_aperture(spec) -> float:
-    """Eq. (2) for the mean grain of the scene (34.9 µm in the paper's cell)."""
-    return float(bead_floor_aperture(0.5 * spec.mean_diameter, spec.gap))
+    """Eq. (2) for the mean grain of the scene (34.9 µm in the paper's cell).
+
+    A static number of the scene: evaluated eagerly even when called inside a trace."""
+    with jax.ensure_compile_time_eval():
+        return float(bead_floor_aperture(0.5 * spec.mean_diameter, spec.gap))
 
 
 def default_min_length(spec) -> float:

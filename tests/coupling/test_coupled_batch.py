@@ -204,6 +204,10 @@ _SHARDED = textwrap.dedent("""
 """)
 
 
+@pytest.mark.xfail(strict=True, reason="issue 18 item 3: the breakpoint search's kept-factor solve "
+                   "(klujax FFI calls with side effects, jwet/flow/direct.py Subspace) cannot be SPMD-partitioned: "
+                   "XLA refuses 'Side-effect HLO must have sharding' (spmd_partitioner.cc); needs shard_map "
+                   "over the batch axis instead of automatic partitioning")
 def test_the_sharded_batch_equals_the_unsharded_one(tiny_packings, tmp_path):
     """Two members on two forced host devices (XLA_FLAGS=--xla_force_host_platform_device_count=2,
     in a subprocess: the flag must be set before JAX starts): the batch axis sharded one
