@@ -59,23 +59,12 @@ PACK = ROOT / "tests" / "data" / "mini_pack_phi080_seed3.npz"
 
 
 def timed(fn, *args, repeats=3):
-    """(compile + first run [s], median run [s], output, temp memory [bytes] of the compiled program)."""
-    jfn = jax.jit(fn)
-    t0 = time.perf_counter()
-    compiled = jfn.lower(*args).compile()
-    out = jax.block_until_ready(compiled(*args))
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        runs.append(time.perf_counter() - t0)
-    try:
-        mem = compiled.memory_analysis()
-        memory = int(mem.temp_size_in_bytes + mem.output_size_in_bytes)
-    except Exception:  # noqa: BLE001 - not every backend reports it
-        memory = None
-    return first, float(np.median(runs)), out, memory
+    """(compile + first run [s], median run [s], output, temp + output memory [bytes] or None):
+    :func:`timed_parts` in the tuple form the mini-pack parts record."""
+    t, out = timed_parts(fn, *args, repeats=repeats)
+    mem = t["memory"]
+    memory = None if mem is None else mem["temp_bytes"] + mem["output_bytes"]
+    return t["compile_s"] + t["first_run_s"], t["run_s"], out, memory
 
 
 def equilibrium_part(pos, rad):

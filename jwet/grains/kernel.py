@@ -180,6 +180,16 @@ def _wall_lanes(x, y, vx, vy, spin_r, radius, active, inv_mass, inv_t, wall_hist
                 inv_mass, inv_t, 0.5 * radius, effective_young, effective_shear, friction, dt)
 
 
+def _loaded(force, torque, active, external_force, external_torque):
+    """Contact force and torque plus the external loads, zero on padded grains (their lanes
+    must not move)."""
+    if external_force is not None:
+        force = force + external_force
+    if external_torque is not None:
+        torque = torque + external_torque
+    return jnp.where(active[:, None], force, 0.0), jnp.where(active, torque, 0.0)
+
+
 def step_forces(position, velocity, spin, pair_history, wall_history, idx, radius, active, inv_mass,
                 inv_rot_mass, inner_radius, outer_radius, effective_young, effective_shear, friction, dt,
                 external_force=None, external_torque=None) -> StepForces:
@@ -227,13 +237,7 @@ def step_forces(position, velocity, spin, pair_history, wall_history, idx, radiu
                         outer_radius, effective_young, effective_shear, friction, dt)
 
     fx, fy, tq, fnorm, count, w2, deep = (p + w for p, w in zip(_reduce_lanes(pairs), _reduce_lanes(walls)))
-    force = jnp.stack([fx, fy], axis=1)
-    if external_force is not None:
-        force = force + external_force
-    if external_torque is not None:
-        tq = tq + external_torque
-    force = jnp.where(active[:, None], force, 0.0)
-    tq = jnp.where(active, tq, 0.0)
+    force, tq = _loaded(jnp.stack([fx, fy], axis=1), tq, active, external_force, external_torque)
     # the scalars in two reductions over the grains (each scalar reduction is a pass on CPU)
     totals = jnp.sum(jnp.stack([fnorm, count]), axis=1)
     maxima = jnp.max(jnp.stack([w2, deep]), axis=1, initial=0.0)
@@ -310,14 +314,8 @@ def half_step_forces(position, velocity, spin, pair_history, wall_history, half,
                         outer_radius, effective_young, effective_shear, friction, dt)
     wfx, wfy, wtq, wfnorm, wcount, ww2, wdeep = _reduce_lanes(walls)
 
-    force = jnp.stack([sfx + wfx, sfy + wfy], axis=1)
-    tq = stq + wtq
-    if external_force is not None:
-        force = force + external_force
-    if external_torque is not None:
-        tq = tq + external_torque
-    force = jnp.where(active[:, None], force, 0.0)
-    tq = jnp.where(active, tq, 0.0)
+    force, tq = _loaded(jnp.stack([sfx + wfx, sfy + wfy], axis=1), stq + wtq, active, external_force,
+                        external_torque)
     w_totals = jnp.sum(jnp.stack([wfnorm, wcount]), axis=1)
     w_maxima = jnp.max(jnp.stack([ww2, wdeep]), axis=1, initial=0.0)
     return StepForces(force=force, torque=tq, pair_history=new_history, wall_history=walls.history,
