@@ -71,15 +71,20 @@ def child(rows: int, repeat: int, out: str, whole: bool):
 
     from jwet.flow import interface as fi
 
+    try:   # the pore-row helper moved from interface.py to tables.py in the split
+        from jwet.flow.tables import _pore_rows
+    except ImportError:
+        _pore_rows = fi._pore_rows
     import_s = time.perf_counter() - t_imp
     with open(NET_CACHE, "rb") as f:
         net = jax.tree.map(jnp.asarray, pickle.load(f))
     fluid = fi.paper_fluids(46.0, 4.3e-11)
-    res = {"jwet_file": fi.__file__, "import_s": import_s, "n_pores_network": int(net.n_pores)}
+    res = {"jwet_file": fi.__file__, "import_s": import_s, "n_pores_network": int(net.n_pores),
+           "load_at_start": os.getloadavg()}
     sizes = [("rows", rows)] + ([("whole", int(net.n_pores))] if whole else [])
     kappas = {}
     for name, n in sizes:
-        sub = fi._pore_rows(net, jnp.arange(n)) if n < net.n_pores else net
+        sub = _pore_rows(net, jnp.arange(n)) if n < net.n_pores else net
         t = time.perf_counter()
         low = fi.pore_tables.lower(sub, fluid)
         t_low = time.perf_counter() - t
@@ -96,6 +101,7 @@ def child(rows: int, repeat: int, out: str, whole: bool):
             times.append(time.perf_counter() - t)
         med = statistics.median(times)
         res[name] = {"n_rows": n, "lower_s": t_low, "compile_s": t_comp, "first_call_s": t_first,
+                     "load_at_compile": os.getloadavg()[0],
                      "run_s": times, "median_run_s": med, "us_per_row": 1e6 * med / n}
         kappas[name] = tab
     np.savez(out + ".npz", kappa=np.asarray(kappas["rows"].kappa), kind=np.asarray(kappas["rows"].kind),

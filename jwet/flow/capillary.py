@@ -711,6 +711,14 @@ class PoreThreshold(NamedTuple):
     other: jax.Array
 
 
+#: Pores per block of :func:`pore_events`: the blocks are evaluated one after the other
+#: (``lax.map``), each vectorised, so that the onset search's intermediate arrays (block ×
+#: 94 grid points per event) stay in the CPU caches; one block of all pores streamed every
+#: intermediate through memory (measured: 1.3–1.8× slower on the paper-scene rows, same
+#: values bit for bit).
+EVENT_BLOCK = 256
+
+
 #: A harmless pore (equilateral, R/a = 0.3) substituted on fully masked lanes, so that
 #: padded pores (e.g. all-zero coordinates) produce no NaN, nor NaN gradients.
 _SAFE_CENTRES = ((0.0, 0.0), (1.0, 0.0), (0.5, 0.8660254037844386))
@@ -806,8 +814,22 @@ def pore_events(centres, radii, theta_deg, use=True):
     def core(cen, rad, tdeg, u):
         return _events_core(*_safe_pore(cen, rad, tdeg, u))
 
-    fn = jnp.vectorize(core, signature="(3,2),(3),(),()->(3),(3),(3)")
-    return PoreEvents(*fn(_f(centres), _f(radii), _f(theta_deg), jnp.asarray(use, bool)))
+    cen, rad, tdeg, u = _f(centres), _f(radii), _f(theta_deg), jnp.asarray(use, bool)
+    shape = jnp.broadcast_shapes(cen.shape[:-2], rad.shape[:-1], tdeg.shape, u.shape)
+    cen = jnp.broadcast_to(cen, shape + (3, 2)).reshape(-1, 3, 2)
+    rad = jnp.broadcast_to(rad, shape + (3,)).reshape(-1, 3)
+    tdeg = jnp.broadcast_to(tdeg, shape).reshape(-1)
+    u = jnp.broadcast_to(u, shape).reshape(-1)
+    n = cen.shape[0]
+    block = min(EVENT_BLOCK, max(n, 1))
+    k = -(-n // block)
+    pad = k * block - n
+    # padded lanes are unused pores (the harmless stand-in), cut off again below
+    blocks = (jnp.pad(cen, ((0, pad), (0, 0), (0, 0))).reshape(k, block, 3, 2),
+              jnp.pad(rad, ((0, pad), (0, 0))).reshape(k, block, 3),
+              jnp.pad(tdeg, (0, pad)).reshape(k, block), jnp.pad(u, (0, pad)).reshape(k, block))
+    out = jax.lax.map(lambda a: jax.vmap(core)(*a), blocks)
+    return PoreEvents(*(e.reshape(k * block, 3)[:n].reshape(shape + (3,)) for e in out))
 
 
 def select_threshold(events: PoreEvents, meniscus) -> PoreThreshold:
