@@ -714,8 +714,8 @@ class PoreThreshold(NamedTuple):
 #: Pores per block of :func:`pore_events`: the blocks are evaluated one after the other
 #: (``lax.map``), each vectorised, so that the onset search's intermediate arrays (block ×
 #: 94 grid points per event) stay in the CPU caches; one block of all pores streamed every
-#: intermediate through memory (measured: 1.3–1.8× slower on the paper-scene rows, same
-#: values bit for bit).
+#: intermediate through memory (measured side by side: 1.03× faster at 2048 paper-scene
+#: rows, 1.19× at 8192, 1.3–1.4× on 3600 rows of six angles; values bit for bit).
 EVENT_BLOCK = 256
 
 
