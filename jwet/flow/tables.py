@@ -88,15 +88,49 @@ def _pore_rows(net: FlowNetwork, pores) -> FlowNetwork:
                        pore_volume_rate=take(net.pore_volume_rate))
 
 
-@functools.partial(jax.jit, static_argnames=("options",))
+#: Rows per block of :func:`refresh_tables`: every row count shares one compilation.
+REFRESH_BLOCK = 128
+
+
 def refresh_tables(net: FlowNetwork, fluid: FluidProperties, tables: PoreTables, pores,
                    options: FlowOptions = FlowOptions()) -> PoreTables:
     """:func:`pore_tables` recomputed for the pores ``pores`` only ((K,) int ids, repeats
     allowed), the other rows kept: after the grains move, only the pores the front can
-    reach before the next update need new thresholds (the coupling picks them)."""
+    reach before the next update need new thresholds (the coupling picks them).
+
+    The rows go in blocks of ``REFRESH_BLOCK`` (the last padded by repeating its last id), so
+    that every K shares one compiled program: called from the host, one jitted block after
+    the other (the coupling asks for 128, then 256, ... rows as the front grows, and each K
+    was a compile of the whole table program, 67–99 s at load 10 on the default scene);
+    under a trace (inside a jitted step), a ``fori_loop`` over the blocks, one copy of the
+    program. Each row is computed as before (same values, bit for bit:
+    tests/flow/test_table_speed_equivalence.py).
+    """
+    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((net, fluid, tables, pores)))
+    xp = jnp if traced else np     # host: the padding in numpy (no eager XLA operations)
+    pores = xp.asarray(pores).astype(np.int32)
+    k = pores.shape[0]
+    if k == 0:
+        return tables
+    nb = -(-k // REFRESH_BLOCK)
+    pad = nb * REFRESH_BLOCK - k
+    ids = xp.concatenate([pores, xp.broadcast_to(pores[-1:], (pad,))]) if pad else pores
+    blocks = ids.reshape(nb, REFRESH_BLOCK)
+    if traced:
+        return jax.lax.fori_loop(0, nb, lambda b, t: _refresh_block(net, fluid, t, blocks[b], options), tables)
+    for b in range(nb):
+        tables = _refresh_block_jit(net, fluid, tables, blocks[b], options)
+    return tables
+
+
+def _refresh_block(net: FlowNetwork, fluid: FluidProperties, tables: PoreTables, pores,
+                   options: FlowOptions) -> PoreTables:
     sub = pore_tables(_pore_rows(net, pores), fluid, options)
     put = lambda full, part: full.at[pores].set(part)  # noqa: E731
     return PoreTables(kappa=put(tables.kappa, sub.kappa), kind=put(tables.kind, sub.kind),
                       entry_pressure=put(tables.entry_pressure, sub.entry_pressure),
                       fill_pressure=put(tables.fill_pressure, sub.fill_pressure),
                       capacitor_volume=put(tables.capacitor_volume, sub.capacitor_volume), battery=sub.battery)
+
+
+_refresh_block_jit = jax.jit(_refresh_block, static_argnames=("options",))

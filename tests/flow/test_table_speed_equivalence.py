@@ -76,3 +76,32 @@ def test_blocks_do_not_change_values(events, monkeypatch):
         np.testing.assert_array_equal(np.isfinite(other), np.isfinite(new[keep]))
         err = _rel(other, new[keep], r["radii"])
         assert err.max() <= 1e-12, (block, err.max())
+
+
+def test_refresh_tables_in_blocks_equals_pore_tables(tiny_packings):
+    """refresh_tables in blocks of REFRESH_BLOCK rows (one compilation for every row count):
+    a refresh of K rows, K not a multiple of the block and with repeated ids, from the host
+    and inside a jit, sets exactly the rows pore_tables gives those pores, and keeps the
+    others. The tiny 0.68 pack at 46° (imbibition: touches and overlaps)."""
+    from jwet.coupling.rigid_network import rigid_flow_network
+    from jwet.flow import interface as fi
+    from jwet.flow import tables as tb
+
+    pk = tiny_packings[0.68]
+    net, _ = rigid_flow_network(pk.positions, pk.radii, pk.scene)
+    fluid = fi.paper_fluids(46.0, 1e-10)
+    full = fi.pore_tables(net, fluid)
+    p = int(net.n_pores)
+    # stale tables: every row wrong, so a row the refresh misses shows
+    stale = jax.tree.map(lambda a: a + 1 if a.ndim else a, full)
+    pores = np.r_[np.arange(0, p, 3), [5, 5, 7]].astype(np.int32)
+    assert len(pores) % tb.REFRESH_BLOCK != 0
+    touched = np.zeros(p, bool)
+    touched[pores] = True
+    host = tb.refresh_tables(net, fluid, stale, pores)
+    traced = jax.jit(tb.refresh_tables)(net, fluid, stale, jnp.asarray(pores))
+    for out in (host, traced):
+        for name in ("kappa", "kind", "entry_pressure", "fill_pressure", "capacitor_volume"):
+            got, want, old = (np.asarray(getattr(t, name)) for t in (out, full, stale))
+            np.testing.assert_array_equal(got[touched], want[touched], err_msg=name)
+            np.testing.assert_array_equal(got[~touched], old[~touched], err_msg=name)
