@@ -20,11 +20,13 @@ class CouplingOptions:
       max_flow_steps: breakpoints allowed in one flow advance.
       mobility: how the grains advance between flow advances. ``"quasistatic"`` (default):
         Cundall-damped relaxation to ``relax_tolerance`` or ``max_relax_steps`` (no time).
-        ``"drag"`` (opt-in, :func:`simulate` only, not yet validated on coupled runs):
-        overdamped beads with the two-plate lubrication drag of the defending fluid,
-        integrated over the flow time of the advance (:mod:`jwet.grains.mobility`);
-        ``max_relax_steps`` then counts Newton iterations.
-      mobility_substeps: backward-Euler sub-steps per flow advance (``"drag"``).
+        ``"drag"`` (opt-in, run on the host path; passes the tiny loose-pack steps where it
+        used to fail, not yet measured on the small scene): overdamped beads with the
+        two-plate lubrication drag of the defending fluid, integrated over the flow time of
+        the advance (:mod:`jwet.grains.mobility`); ``max_relax_steps`` then counts Newton
+        iterations of all sub-steps.
+      mobility_substeps: least backward-Euler sub-steps per flow advance (``"drag"``; more
+        are taken where a grain would drift over 0.1 R_min per sub-step under its load).
       relax_tolerance: residual (``"drag"``) or unbalanced-force (``"quasistatic"``) ratio
         that ends a relaxation.
       max_relax_steps: iterations (DEM steps) allowed per relaxation: with ``"drag"`` a guard,

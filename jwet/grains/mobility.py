@@ -25,30 +25,47 @@ invasion V_pore/Q ≈ 0.1 s at the paper's Q: St = τ/Δt_flow ~ 1e-4. Inertia i
 negligible, so the grains are overdamped: ξ ẋ = F(x) (contact + pore-pressure + wall).
 
 **Integration over the flow time.** Backward Euler over the flow time Δt of one flow
-advance (in ``n_sub`` equal sub-steps of length h = Δt/n_sub)::
+advance, in sub-steps of length h::
 
-    ξ (x − x₀)/h = F_c(x) + F_ext,     ζ (θ − θ₀)/h = T_c(x) + T_ext
+    ξ (x − x₀)/h = F_n(x) + F_t(x₀) + F_ext,     ζ (θ − θ₀)/h = T_t(x₀) + T_ext
 
 L-stable, so the stiff contact modes (ξ/k ~ µs) land on their equilibrium while a free
-grain moves exactly F h/ξ per sub-step (F Δt/ξ in all, for any n_sub). Where grains touch,
-the solution is a contact-force balance with the drag ξ(x − x₀)/h as one more force.
-Friction is explicit within a sub-step: the tangential force of each contact is the
-anchor's Mindlin history (clipped to the current Coulomb cone μF_n(x)), and at the end of
-the sub-step the history takes one increment, from the relative tangential displacement
-of the contact points over it (the incremental law with v_t Δt = Δs_t), clipped. (An
-implicit Coulomb law made the Newton iteration chatter between stick and slip: the stick
-window μF_n/k_t is ~0.1 µm wide; refining the sub-steps converges the lag.) With the
-tangential forces fixed, each sub-step is solved by Newton's method: J d = R with
-J = ξ/h − ∂F/∂x (and the spin rows), matrix-free through ``jax.linearize`` of the force
-evaluation, GMRES with a Jacobi preconditioner ξ/h + Σ_c (k_n + k_t) (the stiffness ratio
-k/(ξ/h) reaches 1e4 to 1e6, which dynamic relaxation with scaled masses did not get
-through in thousands of iterations). Each grain's Newton move is limited to
-half its gap to the nearest neighbour or wall it does not touch yet (at least
-``min_move``; at most half the neighbour-list skin), so a contact is entered in steps
-that see it, never jumped into deeply.
+grain moves exactly F h/ξ per sub-step (F Δt/ξ in all, for any sub-step count). Where
+grains touch, the solution is a contact-force balance with the drag ξ(x − x₀)/h as one
+more force. The Hertz normal forces F_n are implicit; friction is explicit: the tangential
+forces and torques F_t, T_t of the anchor x₀ (its Mindlin histories, clipped to μF_n(x₀))
+are held constant over the sub-step, and at its end each history takes one increment from
+the relative tangential displacement of the contact points over it (the incremental law
+with v_t Δt = Δs_t), clipped to μF_n(x). With friction held, the Jacobian
+J = ξ/h − ∂F_n/∂x is that of a potential (symmetric), and each sub-step is solved by
+Newton's method, matrix-free through ``jax.linearize`` of the force evaluation, GMRES with
+a Jacobi preconditioner ξ/h + Σ_c k_n (k_n/(ξ/h) reaches 1e4 to 1e6). (Two earlier forms
+failed on the loose tiny pack: the tangential force clipped to the cone μF_n(x) of the
+Newton iterate made the iteration diverge into EXCESSIVE_OVERLAP at the second sub-step;
+an implicit Coulomb law made it chatter between stick and slip, the stick window μF_n/k_t
+being ~0.1 µm wide. The explicit lag converges at first order in h, tested.)
 
-The residual ratio Σ|R| / Σ(|F_ext| + |ξ Δx/h| + Σ_c|F_c|) ends a sub-step below the
-tolerance; the iteration cap is a guard (outcome CAPPED, reported to the host).
+**Move limiter.** A Newton move is scaled per grain so that no pair closes by more than
+its gap plus max(δ, ``min_move``) (δ its overlap) in one iteration, on the pair's relative
+approach (Δx_i − Δx_j)·n_ij, and no grain moves more than half the neighbour-list skin
+(:func:`approach_scale`): a contact is entered where the next linearization sees it, a
+touching one (Hertz stiffness ~√δ) at most doubles its overlap, and grains drifting
+together are not slowed. (The earlier limit, half the gap to the nearest untouched
+neighbour, held the grains of a loose pack, nm apart, to ``min_move`` per iteration.)
+
+**Sub-steps** (:func:`substep_count`, :func:`advance`). The sub-step h₀ = Δt/n with n the
+smallest count such that no grain drifts more than ``max_drift`` (default 0.1 of the
+smallest radius, a third of the skin) under its load alone: max_i |F_ext,i| h₀/ξ_i ≤
+max_drift. This bounds the contacts a sub-step can enter and the lag of the explicit
+friction. A sub-step whose Newton solve needs more than ``SUBSTEP_ITERATIONS`` is taken
+again from its anchor at half its length (at most ``MAX_HALVINGS`` times; it grows back by
+2 per accepted sub-step). On the tiny scene's loose pack (θ = 120°, φ0 = 0.77) a flow
+advance drifts grains up to 1.8 d: 47 sub-steps of ~15 Newton iterations each.
+
+The residual ratio Σ|R| / Σ(|F_ext| + |ξ Δx/h| + Σ_c(F_n + |F_t|)) ends a sub-step below
+the tolerance; an accepted sub-step with an overlap above half a radius is EXCESSIVE_OVERLAP
+(the check is on the accepted state, not on Newton iterates); the iteration cap over all
+sub-steps is a guard (outcome CAPPED, reported to the host).
 """
 
 from __future__ import annotations
@@ -71,9 +88,8 @@ from jwet.grains.state import GrainError, Grains, GrainState
 ZETA3 = 1.2020569031595942
 #: Smallest clearance to a plate, as a fraction of R (roughness; beads at least as large as the gap).
 MIN_CLEARANCE = 0.01
-#: Smallest move limit of a Newton iteration, as a fraction of the smallest grain radius
-#: (Hertz overlaps under the scene's loads are nm to µm; a grain closes a gap by halves
-#: down to this, then enters the contact).
+#: Deepest entry into a new contact per Newton iteration, as a fraction of the smallest grain
+#: radius (Hertz overlaps under the scene's loads are nm to µm: :func:`approach_scale`).
 DEFAULT_MIN_MOVE = 1e-3
 #: Relative tolerance of the GMRES solve inside a Newton iteration, and its Krylov size.
 LINEAR_TOLERANCE = 1e-4

@@ -79,12 +79,13 @@ def test_grain_pressed_against_the_rim_reaches_the_hertz_equilibrium():
     dem, st, grains, mat, mob = system(x0)
     load = 1e-5
     force = jnp.asarray([[load, 0.0]])
-    s, res = mo.advance(dem, st, grains, mat, mob, 0.1, external_force=force, tolerance=1e-10)
+    # one backward-Euler step (max_drift = inf: no drift sub-steps), for the closed form
+    s, res = mo.advance(dem, st, grains, mat, mob, 0.1, external_force=force, tolerance=1e-10, max_drift=np.inf)
     assert res.outcome == dyn.RelaxOutcome.CONVERGED, res.message
     _, _, _, walls = dyn.contacts_now(dem, s, grains, mat)
     drag = float(mob.translational[0]) * (float(s.position[0, 0]) - x0[0, 0]) / 0.1
     np.testing.assert_allclose(float(walls["normal_force"][0, 1]), load - drag, rtol=1e-8)
-    s, res = mo.advance(dem, s, grains, mat, mob, 0.1, external_force=force, tolerance=1e-10)
+    s, res = mo.advance(dem, s, grains, mat, mob, 0.1, external_force=force, tolerance=1e-10, max_drift=np.inf)
     overlap = float(np.linalg.norm(s.position[0])) + R - r_out
     r_star = R * r_out / (r_out - R)
     hertz = (3 * load / (4 * float(mat.effective_young_modulus) * np.sqrt(r_star))) ** (2 / 3)
@@ -103,7 +104,8 @@ def test_pushed_pair_and_convergence_in_the_sub_step():
     force = jnp.asarray([[1e-6, 0.0], [0.0, 0.0]])
     flow_time = 0.05
     ys = []
-    for n in (1, 2, 4, 8, 16):
+    # from 2: the drift criterion already asks for 2 sub-steps (F Δt/ξ = 15.6 µm > 0.1 R)
+    for n in (2, 4, 8, 16, 32):
         s, res = mo.advance(dem, st, grains, mat, mob, flow_time, substeps=n, external_force=force, tolerance=1e-7,
                             max_steps=2000)
         assert res.outcome == dyn.RelaxOutcome.CONVERGED, res.message
@@ -122,3 +124,62 @@ def test_guard_reports_capped():
     dem, st, grains, mat, mob = system([[5e-3, 0.0]])
     s, res = mo.advance(dem, st, grains, mat, mob, 10.0, external_force=jnp.asarray([[1e-4, 0.0]]), max_steps=1)
     assert res.outcome == dyn.RelaxOutcome.CAPPED and res.steps == 1
+
+
+def test_default_sub_steps_reach_the_hertz_equilibrium_on_the_rim():
+    """With the default drift criterion (21 sub-steps here: F Δt/ξ = 312 µm against 0.1 R
+    per sub-step) the grain crosses its 10 µm gap and rests on the rim; after a second
+    advance from rest the overlap is the Hertz one, to 1e-5 (as the one-step test)."""
+    r_out = 13.25e-3
+    dem, st, grains, mat, mob = system(np.array([[r_out - R - 10e-6, 0.0]]))
+    load = 1e-5
+    force = jnp.asarray([[load, 0.0]])
+    assert mo.substep_count(grains, mob, 0.1, force, mo.MAX_DRIFT * R) == 21
+    s, res = mo.advance(dem, st, grains, mat, mob, 0.1, external_force=force, tolerance=1e-10, max_steps=2000)
+    assert res.outcome == dyn.RelaxOutcome.CONVERGED, res.message
+    s, res = mo.advance(dem, s, grains, mat, mob, 0.1, external_force=force, tolerance=1e-10, max_steps=2000)
+    assert res.outcome == dyn.RelaxOutcome.CONVERGED, res.message
+    overlap = float(np.linalg.norm(s.position[0])) + R - r_out
+    r_star = R * r_out / (r_out - R)
+    hertz = (3 * load / (4 * float(mat.effective_young_modulus) * np.sqrt(r_star))) ** (2 / 3)
+    np.testing.assert_allclose(overlap, hertz, rtol=1e-5)
+
+
+def test_approach_limiter_lets_a_pair_close_its_gap_plus_min_move_only():
+    """A Newton move of 10 µm towards a neighbour 1 µm away is cut to gap + min_move
+    (1.1 µm: the contact is entered min_move deep, where the next linearization sees it);
+    two touching-free grains drifting together by 10 µm are not slowed (relative approach 0);
+    a move of 30 µm (more than half the 37.5 µm skin) is cut to half the skin."""
+    x0 = np.array([[5e-3, 0.0], [5e-3 + 2 * R + 1e-6, 0.0]])
+    dem, st, grains, mat, mob = system(x0)
+    m = 0.1e-6
+    dx = jnp.asarray([[10e-6, 0.0], [0.0, 0.0]])
+    scale = np.asarray(mo.approach_scale(dem, st.position, dx, st.neighbors, grains, m))
+    np.testing.assert_allclose(scale[0], 1.1e-6 / 10e-6, rtol=1e-9)
+    assert scale[1] == 1.0
+    together = jnp.asarray([[10e-6, 0.0], [10e-6, 0.0]])
+    np.testing.assert_array_equal(np.asarray(mo.approach_scale(dem, st.position, together, st.neighbors, grains, m)),
+                                  [1.0, 1.0])
+    far = jnp.asarray([[0.0, 30e-6], [0.0, 30e-6]])
+    skin = float(dem.neighbor.skin)
+    np.testing.assert_allclose(np.asarray(mo.approach_scale(dem, st.position, far, st.neighbors, grains, m)),
+                               0.5 * skin / 30e-6, rtol=1e-12)
+
+
+def test_a_sub_step_that_does_not_converge_is_halved():
+    """With a per-sub-step budget of 2 Newton iterations the pushed pair's one sub-step
+    cannot converge; it is taken again in halves (more, shorter sub-steps) and the advance
+    still converges to the same closed-form travel of grain 0 (rtol 1e-3, as the pair test);
+    with no halving allowed the same budget ends CAPPED, never a silent result."""
+    x0 = np.array([[5e-3, 0.0], [5e-3 + 2 * R + 0.5e-6, 0.0]])
+    dem, st, grains, mat, mob = system(x0)
+    force = jnp.asarray([[1e-6, 0.0], [0.0, 0.0]])
+    flow_time = 0.05
+    s, res = mo.advance(dem, st, grains, mat, mob, flow_time, external_force=force, tolerance=1e-7, max_steps=4000,
+                        substep_iterations=2, max_drift=np.inf)
+    assert res.outcome == dyn.RelaxOutcome.CONVERGED, res.message
+    expected = 0.5 * (1e-6 * flow_time / float(mob.translational[0]) + 0.5e-6)
+    np.testing.assert_allclose(float(s.position[0, 0]) - x0[0, 0], expected, rtol=1e-3)
+    _, res = mo.advance(dem, st, grains, mat, mob, flow_time, external_force=force, tolerance=1e-7, max_steps=2,
+                        substep_iterations=2, max_drift=np.inf, max_halvings=0)
+    assert res.outcome == dyn.RelaxOutcome.CAPPED
