@@ -269,11 +269,18 @@ def newton_iteration(dem: dyn.DEM, state: GrainState, grains: Grains, material, 
     def precond(v):
         return (v[0] / p_x[:, None], v[1] / p_a)
 
-    d, _ = jax.scipy.sparse.linalg.gmres(jac, (rf, rt), tol=LINEAR_TOLERANCE, restart=KRYLOV,
+    # the right-hand side scaled to a unit preconditioned size (jax's GMRES treats a Krylov
+    # vector below machine epsilon in absolute terms as zero: a 1e-16 m Newton step near the
+    # equilibrium would be lost), and the solution scaled back (the system is linear)
+    pr = precond((rf, rt))
+    size = jnp.maximum(jnp.max(jnp.abs(pr[0]), initial=0.0), jnp.max(jnp.abs(pr[1] * grains.radius), initial=0.0))
+    scale = jnp.where(size > 0, 1.0 / jnp.where(size > 0, size, 1.0), 1.0)
+    d, _ = jax.scipy.sparse.linalg.gmres(jac, (rf * scale, rt * scale), tol=LINEAR_TOLERANCE, restart=KRYLOV,
                                          maxiter=LINEAR_RESTARTS, M=precond)
+    d = (d[0] / scale, d[1] / scale)
     # a Krylov breakdown (residual at round-off) falls back to the Jacobi step
     solved = jnp.all(jnp.isfinite(d[0])) & jnp.all(jnp.isfinite(d[1]))
-    jacobi = precond((rf, rt))
+    jacobi = pr
     dx = jnp.where(act[:, None], jnp.where(solved, d[0], jacobi[0]), 0.0)
     da = jnp.where(act, jnp.where(solved, d[1], jacobi[1]), 0.0)
     dx = dx * approach_scale(dem, state.position, dx, nbrs, grains, min_move)[:, None]
@@ -401,6 +408,9 @@ def advance(dem: dyn.DEM, state: GrainState, grains: Grains, material, mob: Mobi
     total, realloc = 0, 0
     result = None
     while remaining > 1e-12 * float(flow_time):
+        if total >= max_steps:                        # the guard: flow time left, no iterations
+            result = dyn.RelaxResult(dyn.RelaxOutcome.CAPPED, 0, float(state.unbalanced_ratio), 0, 0)
+            break
         h = min(h0 / 2**level, remaining)
         anchor = state
         friction = _begin(dem, state, grains, material)

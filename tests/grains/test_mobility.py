@@ -120,7 +120,8 @@ def test_pushed_pair_and_convergence_in_the_sub_step():
 
 
 def test_guard_reports_capped():
-    """A solve stopped by the iteration guard says so (CAPPED), never converged."""
+    """A solve stopped by the iteration guard says so (CAPPED), never converged: here the
+    drift criterion asks for ~1e5 sub-steps of one iteration each, the guard allows 1."""
     dem, st, grains, mat, mob = system([[5e-3, 0.0]])
     s, res = mo.advance(dem, st, grains, mat, mob, 10.0, external_force=jnp.asarray([[1e-4, 0.0]]), max_steps=1)
     assert res.outcome == dyn.RelaxOutcome.CAPPED and res.steps == 1
@@ -147,7 +148,8 @@ def test_default_sub_steps_reach_the_hertz_equilibrium_on_the_rim():
 
 def test_approach_limiter_lets_a_pair_close_its_gap_plus_min_move_only():
     """A Newton move of 10 µm towards a neighbour 1 µm away is cut to gap + min_move
-    (1.1 µm: the contact is entered min_move deep, where the next linearization sees it);
+    (1.1 µm: the contact is entered min_move deep, where the next linearization sees it; the
+    pair's factor applies to both its grains, grain 1's zero move stays zero);
     two touching-free grains drifting together by 10 µm are not slowed (relative approach 0);
     a move of 30 µm (more than half the 37.5 µm skin) is cut to half the skin."""
     x0 = np.array([[5e-3, 0.0], [5e-3 + 2 * R + 1e-6, 0.0]])
@@ -155,8 +157,7 @@ def test_approach_limiter_lets_a_pair_close_its_gap_plus_min_move_only():
     m = 0.1e-6
     dx = jnp.asarray([[10e-6, 0.0], [0.0, 0.0]])
     scale = np.asarray(mo.approach_scale(dem, st.position, dx, st.neighbors, grains, m))
-    np.testing.assert_allclose(scale[0], 1.1e-6 / 10e-6, rtol=1e-9)
-    assert scale[1] == 1.0
+    np.testing.assert_allclose(scale, 1.1e-6 / 10e-6, rtol=1e-9)
     together = jnp.asarray([[10e-6, 0.0], [10e-6, 0.0]])
     np.testing.assert_array_equal(np.asarray(mo.approach_scale(dem, st.position, together, st.neighbors, grains, m)),
                                   [1.0, 1.0])
