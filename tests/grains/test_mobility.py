@@ -169,9 +169,10 @@ def test_approach_limiter_lets_a_pair_close_its_gap_plus_min_move_only():
 
 def test_a_sub_step_that_does_not_converge_is_halved():
     """With a per-sub-step budget of 2 Newton iterations the pushed pair's one sub-step
-    cannot converge; it is taken again in halves (more, shorter sub-steps) and the advance
-    still converges to the same closed-form travel of grain 0 (rtol 1e-3, as the pair test);
-    with no halving allowed the same budget ends CAPPED, never a silent result."""
+    (closing the gap and entering the Hertz contact takes more) is taken again in halves,
+    down to MAX_HALVINGS, after which the rest of the guard is its budget; the advance
+    still ends CONVERGED at the closed-form travel of grain 0 (rtol 1e-3, as the pair test).
+    With no halving allowed and a guard of 2 it ends CAPPED, never a silent result."""
     x0 = np.array([[5e-3, 0.0], [5e-3 + 2 * R + 0.5e-6, 0.0]])
     dem, st, grains, mat, mob = system(x0)
     force = jnp.asarray([[1e-6, 0.0], [0.0, 0.0]])
