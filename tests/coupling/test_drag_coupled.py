@@ -8,7 +8,8 @@ with every relaxation CONVERGED (the guard not hit), the grains moving (a flow a
 drifts them up to ~1.8 d under the drag), and the fluid volume conserved to 1e-8 relative
 at every coupling step (the tolerance of tests/coupling/test_simulate.py's moving-grain
 run: the flow solve keeps 1e-12, the remap at each re-triangulation adds a few 1e-9).
-Slow (~1 min per coupling step on 2 shared cores: 47 sub-steps of ~15 Newton iterations).
+Slow: 114 s (packing, compilation, 3 steps) on 2 shared cores at load ~4 (47 sub-steps of
+~15 Newton iterations in the first flow advance).
 """
 
 import numpy as np
