@@ -178,8 +178,14 @@ def _circuit_aggregates(net, n_side: int):
 def _circuit_conns(net, laws, st, options, roles):
     """(T + P, 2) the circuit's lanes: the throats (a meniscus throat from its invading end
     to the meniscus node of a charging pore, or to the pore itself), then the capacitor
-    links m_f → f. They depend on the state of the step only, not on Δt or the pinned set
-    (a pinned or idle lane keeps its place with g = 0): one direct-solve pattern per step."""
+    links m_f → f of the charging pores (implicit scheme); the lane of any other pore is the
+    self-loop m_f → m_f (no entry), so its meniscus node, outside every solve, is not tied
+    to the network in the sparsity pattern either: KLU's block-triangular form leaves it a
+    1×1 block, and the factorisation works on the ~P solved nodes, not on 2P (with the link
+    in place for every pore, the step's pattern and each factorisation cost about 1.5–2
+    times more at the paper scene; benchmarks/flow_events.py). They depend on the state of
+    the step only, not on Δt or the pinned set (a pinned or idle lane keeps its place with
+    g = 0): one direct-solve pattern per step."""
     inv = net.invasion
     p = net.n_pores
     menisc, front, source = roles.menisc, roles.front, roles.source
@@ -193,7 +199,8 @@ def _circuit_conns(net, laws, st, options, roles):
     a_aug = jnp.where(menisc, _aug(source, p), a_aug)
     b_aug = jnp.where(menisc, to_node, b_aug)
     ids = jnp.arange(p)
-    return jnp.concatenate([jnp.stack([a_aug, b_aug], 1), jnp.stack([p + ids, ids], 1)])
+    cap_to = jnp.where(charging & implicit, ids, p + ids)
+    return jnp.concatenate([jnp.stack([a_aug, b_aug], 1), jnp.stack([p + ids, cap_to], 1)])
 
 
 def circuit_pattern(net, laws, st, options, roles):

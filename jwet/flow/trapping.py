@@ -11,12 +11,18 @@ Node numbering is the network's (:mod:`jwet.flow.pressure`, ``CircuitSpec``): po
 arrays of node ids with a mask; a padded throat may join any two nodes (the network pads
 with outlet–outlet self-loops).
 
-Components are found by min-label propagation with pointer jumping, in a
-``lax.while_loop``: every node starts with its own id as label; each sweep sets a node's
-label to the smallest label among itself and its neighbours, then shortcuts
-``label ← label[label]``. A label is always the id of a node of the same component, and
-decreases monotonically, so the fixed point gives every component the smallest node id
-it contains. Jittable and vmappable (integer outputs; nothing to differentiate).
+Components are found by label hooking with pointer jumping (the hook-and-compress scheme
+of Shiloach & Vishkin, J. Algorithms 3, 57 (1982)), in a ``lax.while_loop``: every node
+starts with its own id as label; each sweep takes, for every edge with end labels
+l_a ≠ l_b, lo = min(l_a, l_b), and lowers both the edge's ends *and the node whose id is
+the larger label* (the root the larger end points to) to lo, then shortcuts
+``label ← label[label]`` twice. A label is always the id of a node of the same component
+and never increases, and a sweep changes nothing only when every edge has equal labels at
+its ends, so the fixed point gives every component the smallest node id it contains.
+Hooking the roots merges whole trees per sweep: 6 sweeps on the paper scene's network
+(13 240 nodes), where propagating the minimum along the edges took 37 (1 ms against 17 ms
+there, benchmarks/flow_solve.py). Jittable and vmappable (integer outputs; nothing to
+differentiate).
 """
 
 from __future__ import annotations
@@ -94,12 +100,15 @@ def connected_components(conns, n_nodes: int, *, throat_mask=None, node_mask=Non
     def sweep(lab):
         ext = jnp.concatenate([lab, sentinel[None]])          # label of the dump slot: sentinel
         la, lb = ext[a], ext[b]
-        m = jnp.minimum(la, lb)
-        new = jnp.minimum(lab, jax.ops.segment_min(jnp.concatenate([m, m]), jnp.concatenate([a, b]),
-                                                   num_segments=n + 1)[:n])
+        hi, lo = jnp.maximum(la, lb), jnp.minimum(la, lb)
+        # hook: the edge's ends and the node named by the larger label take the smaller one
+        # (inactive edges and masked nodes carry the sentinel: they write the dump slot n)
+        new = ext.at[hi].min(lo).at[a].min(lo).at[b].min(lo)[:n]
         new = jnp.where(alive, new, sentinel)
         # Pointer jumping: the label is a node of the same component, whose label is no larger.
-        return jnp.where(alive, new[jnp.clip(new, 0, n - 1)], sentinel)
+        for _ in range(2):
+            new = jnp.where(alive, new[jnp.clip(new, 0, n - 1)], sentinel)
+        return new
 
     def cond(s):
         _, changed, k = s
