@@ -44,6 +44,21 @@ def test_components_match_scipy(seed):
     assert bool(comp.converged)
 
 
+def test_components_hooking_takes_log_sweeps_on_a_scrambled_path():
+    """A 4096-node path with randomly permuted node ids: hooking the node a label names
+    (trapping.connected_components) merges trees, so the sweeps grow like log n (8
+    measured); propagating the minimum along the edges, the previous scheme, needed 1571
+    here (the smallest id crawls along the path). The bound 2·log2(n) = 24 fails for any
+    sweep count that grows with the path length; labels checked against scipy."""
+    n = 4096
+    perm = np.random.default_rng(0).permutation(n)
+    conns = np.stack([perm[:-1], perm[1:]], 1)
+    comp = tr.connected_components(jnp.asarray(conns), n)
+    assert bool(comp.converged) and int(comp.n_components) == 1
+    assert int(comp.iterations) <= 2 * int(np.log2(n))
+    np.testing.assert_array_equal(np.asarray(comp.labels), scipy_min_labels(conns, n, np.ones(n - 1, bool), np.ones(n, bool)))
+
+
 def test_components_path_and_vmap():
     # A path 0–1–…–99 numbered backwards is the slow case of plain min-label propagation
     # (99 sweeps); pointer jumping needs O(log n). vmap over two masks equals one by one.
