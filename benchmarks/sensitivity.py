@@ -27,6 +27,7 @@ the 2 CPU cores while this ran: timings are noisy, compare the ratios.
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 import sys
@@ -142,6 +143,7 @@ def timed_parts(fn, *args, repeats=2):
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(*args))
         runs.append(time.perf_counter() - t0)
+    runs = runs or [first]            # repeats=0: the first run is the run time (programs of minutes)
     mem = memory_parts(compiled)
     if mem is not None:
         mem["temp_plus_output_mib"] = (mem["temp_bytes"] + mem["output_bytes"]) / 2**20
@@ -225,6 +227,90 @@ def small_cost_part(newton_steps=4, k=6, parts=("equilibrium", "flow_window")):
     return out
 
 
+def small_loaded_pack():
+    """The loaded, DEM-relaxed small pack of ``small_cost_part`` (μ 0.1, reference at μ 0.099)."""
+    from jwet.scene import scene_by_name
+
+    pk = small_packing()
+    scene = scene_by_name("small")
+    pos, rad = np.asarray(pk.positions), np.asarray(pk.radii)
+    t0 = time.perf_counter()
+    load = ex.shear_load(pos, radial=2e-4, azimuthal=1e-3, r_shear=2.5e-3)
+    lp = ex.loaded_pack(pos, rad, scene=scene, material=GrainMaterial(friction=0.1), load=load, max_steps=200_000)
+    relax_s = time.perf_counter() - t0
+    mat = lp.material.replace(friction=jnp.asarray(0.099))
+    ref = eq.reference_from_state(lp.dem, lp.state, lp.grains, mat, lp.load)
+    prm = eq.params_from(mat, lp.grains, lp.load)
+    window = (scene.inner_radius + 0.5 * scene.mean_diameter, scene.outer_radius - 0.5 * scene.mean_diameter)
+    return lp, ref, prm, mat, window, relax_s
+
+
+def small_preconditioner_part(newton_steps=4):
+    """The block-Jacobi preconditioned Newton–Krylov equilibrium against the dense one on the
+    ``small`` scene, side by side in one process: forward (root + measures) and the Jacobian
+    in (G, μ); the dense values and Jacobian come from one program (vmapped jvps)."""
+    lp, ref, prm, mat, window, relax_s = small_loaded_pack()
+    n = int(ref.position.shape[0])
+    out = dict(scene="small (R_out 4.0 mm), phi0 0.84, seed 7", n_grains=n, n_unknowns=3 * n,
+               newton_steps=newton_steps, dem_relax_s=relax_s,
+               n_contacts=int(ref.pair_contact.sum()) // 2 + int(ref.wall_contact.sum()),
+               n_sliding=int(ref.pair_sliding.sum()) // 2 + int(ref.wall_sliding.sum()),
+               gmres=dict(tol=eq.GMRES_TOL, restart=eq.GMRES_RESTART, maxiter=eq.GMRES_MAXITER,
+                          block_regularisation=eq.BLOCK_REG),
+               load_average_before=list(__import__("os").getloadavg()))
+
+    def outcome(gm, solver="dense", preconditioner="block_jacobi"):
+        p = eq.EquilibriumParams(prm.material.replace(shear_modulus=gm[0], friction=gm[1]), prm.external_force,
+                                 prm.radius)
+        q = eq.equilibrium(ref, p, newton_steps=newton_steps, solver=solver, newton_solver=solver,
+                           preconditioner=preconditioner)
+        m = eq.pack_measures(q, ref, p, window)
+        cavity = jnp.min(jnp.linalg.norm(q[0], axis=1) - p.radius)
+        return jnp.stack([m.phi, m.pressure, m.tau_max, cavity, eq.residual_ratio(q, ref, p)])
+
+    def value_and_jac(fn):
+        def both(gm):
+            y, jt = jax.vmap(lambda t: jax.jvp(fn, (gm,), (t,)))(jnp.eye(2, dtype=gm.dtype))
+            return y[0], jt.T
+        return both
+
+    gm0 = jnp.array([float(mat.shear_modulus), float(mat.friction)])
+    bj = functools.partial(outcome, solver="gmres")
+    t = {}
+    t["forward_gmres_block_jacobi"], yb = timed_parts(bj, gm0, repeats=3)
+    print("  forward gmres bj", t["forward_gmres_block_jacobi"], yb, flush=True)
+    t["jacfwd_gmres_block_jacobi"], jb = timed_parts(jax.jacfwd(bj), gm0, repeats=2)
+    print("  jacfwd gmres bj", t["jacfwd_gmres_block_jacobi"], flush=True)
+    t["forward_gmres_none"], yn = timed_parts(functools.partial(outcome, solver="gmres", preconditioner="none"),
+                                              gm0, repeats=0)
+    print("  forward gmres none", t["forward_gmres_none"], yn, flush=True)
+    t["forward_dense"], yd = timed_parts(outcome, gm0, repeats=0)
+    print("  forward dense", t["forward_dense"], yd, flush=True)
+    t["values_and_jacfwd_dense"], (yd2, jd) = timed_parts(value_and_jac(outcome), gm0, repeats=0)
+    print("  values + jacfwd dense", t["values_and_jacfwd_dense"], flush=True)
+    yb, jb, yn, yd, jd = map(np.asarray, (yb, jb, yn, yd, jd))
+    scale = np.abs(jd[:4]).max(axis=1, keepdims=True)
+    names = ("phi", "pressure", "tau_max", "cavity_radius")
+    r_bar = float(jnp.mean(prm.radius))
+    out.update(
+        residual_ratio=dict(dense=float(yd[4]), gmres_block_jacobi=float(yb[4]), gmres_none=float(yn[4])),
+        values_dense=dict(zip(names, map(float, yd[:4]))),
+        block_jacobi_vs_dense_values_max_rel=float(np.max(np.abs(yb[:4] - yd[:4]) / np.abs(yd[:4]))),
+        none_vs_dense_values_max_rel=float(np.max(np.abs(yn[:4] - yd[:4]) / np.abs(yd[:4]))),
+        block_jacobi_vs_dense_jacobian_max_rel=float(np.max(np.abs(jb[:4] - jd[:4]) / scale)),
+        mean_radius_m=r_bar, load_average_after=list(__import__("os").getloadavg()), **t)
+    ratios = {}
+    for key in t:
+        ratios[key] = dict(run_to_forward_dense=t[key]["run_s"] / t["forward_dense"]["run_s"])
+        if t[key]["memory"] and t["forward_dense"]["memory"]:
+            ratios[key]["memory_to_forward_dense"] = (t[key]["memory"]["temp_plus_output_mib"]
+                                                      / t["forward_dense"]["memory"]["temp_plus_output_mib"])
+    ratios["jacfwd_gmres_block_jacobi_to_its_forward"] = (t["jacfwd_gmres_block_jacobi"]["run_s"]
+                                                          / t["forward_gmres_block_jacobi"]["run_s"])
+    out["ratios"] = ratios
+    return out
+
+
 def _small_window(pos, rad, scene, k):
     """(b) the injection window on the rigid small pack."""
     net, _ = rigid_flow_network(pos, rad, scene)
@@ -262,9 +348,14 @@ TINY_PACK = ROOT / "benchmarks" / ".cache" / "packing_tiny_0.77_seed7.h5"
 
 
 def cavity_part(theta=120.0, phi0=0.77, rel=0.02, injected_volume=None,
-                params=("contact_angle", "shear_modulus", "friction", "injection_rate", "surface_tension")):
+                params=("contact_angle", "shear_modulus", "friction", "injection_rate", "surface_tension"),
+                merge=False):
     """Cavity growth of a coupled run on the tiny scene (θ = 120°, φ0 = 0.77, Ca* = 0.5):
-    central-difference secants (±rel) of the cavity at a fixed injected volume."""
+    central-difference secants (±rel) of the cavity at a fixed injected volume.
+
+    ``merge``: add ``params`` to the stored table (``cavity_growth`` in the JSON) instead of
+    replacing it; the base run is redone and its difference from the stored base recorded
+    (``base_rerun_max_rel_diff``: the stored secants hold only if it is at round-off)."""
     from jwet.grains.packing import pack
     from jwet.io import load_packing, save_packing
     from jwet.scene import scene_by_name
@@ -288,12 +379,22 @@ def cavity_part(theta=120.0, phi0=0.77, rel=0.02, injected_volume=None,
     show("base", base)
     out = dict(scene="tiny (R_out 2.5 mm), seed 7", theta_deg=theta, phi0=phi0, n_grains=int(pk.n_grains),
                capillary_number=0.5, base_series=base["series"], elasticities={})
+    if merge:
+        stored = json.loads(OUT.read_text())["cavity_growth"]
+        out = {**stored, "elasticities": dict(stored["elasticities"])}
+        out["base_rerun_max_rel_diff"] = max(abs(base[k] - stored["base"][k]) / abs(stored["base"][k])
+                                             for k in outc.CAVITY_OUTCOMES)
+        print("  base rerun vs stored, max rel diff", out["base_rerun_max_rel_diff"], flush=True)
     for name in params:
         one = outc.cavity_growth_elasticities(pk, fluid, GrainMaterial(), v_star, rel=rel, params=(name,),
                                               base=base, progress=show)
-        out.update({k: v for k, v in one.items() if k != "elasticities"})
+        if merge:   # the stored secants keep their base; the merged ones are against the rerun's
+            out["base_rerun"] = one["base"]
+            out["secants_against_base_rerun"] = sorted({*out.get("secants_against_base_rerun", []), name})
+        else:
+            out.update({k: v for k, v in one.items() if k != "elasticities"})
         out["elasticities"].update(one["elasticities"])
-        out["wall_s_all_runs"] = time.perf_counter() - t0
+        out["wall_s_all_runs" if not merge else f"wall_s_{name}"] = time.perf_counter() - t0
         # partial results after each parameter (a long part on a loaded machine)
         OUT.write_text(json.dumps({**json.loads(OUT.read_text()), "cavity_growth": out}, indent=1))
     return out
@@ -335,6 +436,72 @@ def calibration_part(net, q):
                 final_deg=res.final, error_deg=res.final - hidden, wall_s=wall)
 
 
+#: The (G, μ) calibration: DEM relaxation at MU_RELAX, hidden friction MU_HIDDEN (the contacts
+#: with |F_t| ≥ MU_HIDDEN F_n slide), hidden G the paper's; start 20 % off in both.
+MU_RELAX, MU_HIDDEN, START_FACTORS = 0.1, 0.09, (1.2, 0.8)
+FIG_MATERIAL = ROOT / "docs" / "img" / "sensitivity_calibration_material.png"
+
+
+def material_calibration_part(pos, rad):
+    """G and μ recovered together from the creep (P, u) of the loaded mini pack after a
+    friction drop (jwet.sensitivity.calibrate_material), with optax's L-BFGS."""
+    from jwet.sensitivity import calibrate_material as cm
+
+    t0 = time.perf_counter()
+    lp = ex.loaded_pack(pos, rad, material=GrainMaterial(friction=MU_RELAX),
+                        load=ex.shear_load(pos, radial=2e-4, azimuthal=1e-3))
+    relax_s = time.perf_counter() - t0
+    mat = lp.material.replace(friction=jnp.asarray(MU_HIDDEN))
+    ref = eq.reference_from_state(lp.dem, lp.state, lp.grains, mat, lp.load)
+    prm = eq.params_from(mat, lp.grains, lp.load)
+    s = ex.MINI_SCENE
+    window = (s.inner_radius + 0.5 * s.mean_diameter, s.outer_radius - 0.5 * s.mean_diameter)
+    g_star, mu_star = float(mat.shear_modulus), MU_HIDDEN
+    kw = dict(newton_steps=8)
+    target = jax.jit(lambda: cm.creep(ref, prm, g_star, mu_star, window, **kw))()
+    cond = cm.jacobian_conditioning(ref, prm, g_star, mu_star, window, target=target, **kw)
+    print("  conditioning", cond, flush=True)
+    start = (START_FACTORS[0] * g_star, START_FACTORS[1] * mu_star)
+    t0 = time.perf_counter()
+    res = cm.calibrate_material(ref, prm, target, start, window, iterations=30, **kw,
+                                progress=lambda g, mu, l: print(f"  G {g:.7e} mu {mu:.7f} loss {l:.3e}", flush=True))
+    wall = time.perf_counter() - t0
+    g, mu = res.final
+    return dict(hidden=dict(shear_modulus=g_star, friction=mu_star), mu_relax=MU_RELAX, start=list(start),
+                optimizer="optax.lbfgs() (zoom line search) on v = (ln G/G0, ln mu/mu0)", newton_steps=8,
+                n_contacts=int(ref.pair_contact.sum()) // 2 + int(ref.wall_contact.sum()),
+                n_sliding=int(ref.pair_sliding.sum()) // 2 + int(ref.wall_sliding.sum()),
+                observation=dict(pressure_pa=float(target.pressure),
+                                 displacement_norm_m=float(jnp.linalg.norm(target.displacement)),
+                                 displacement_max_m=float(jnp.max(jnp.abs(target.displacement)))),
+                conditioning=cond, shear_modulus=res.shear_modulus, friction=res.friction, loss=res.loss,
+                grad_norm=res.grad_norm, iterations=res.iterations,
+                rel_error=dict(shear_modulus=g / g_star - 1.0, friction=mu / mu_star - 1.0),
+                dem_relax_s=relax_s, wall_s=wall)
+
+
+def figure_material(c):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4))
+    a.plot(np.asarray(c["shear_modulus"]) / c["hidden"]["shear_modulus"], "o-", ms=3, label="G / G*")
+    a.plot(np.asarray(c["friction"]) / c["hidden"]["friction"], "s-", ms=3, label="μ / μ*")
+    a.axhline(1.0, color="k", ls="--", lw=0.8)
+    a.set_xlabel("iteration")
+    a.set_ylabel("parameter / hidden value")
+    a.legend()
+    b.semilogy(np.maximum(c["loss"], 1e-30), "o-", ms=3)
+    b.set_xlabel("iteration")
+    b.set_ylabel("loss (P and displacement misfit)")
+    fig.suptitle("G and μ from the creep of a loaded pack (mini pack, optax L-BFGS, start 20 % off)")
+    fig.tight_layout()
+    FIG_MATERIAL.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(FIG_MATERIAL, dpi=120)
+
+
 def figure(c):
     import matplotlib
 
@@ -374,16 +541,20 @@ def main():
              ("breakthrough", lambda: breakthrough_part(net(), fluid)),
              ("small_window", lambda: small_cost_part(parts=("flow_window",))),
              ("small_equilibrium", lambda: small_cost_part(parts=("equilibrium",))),
-             ("cavity_growth", cavity_part)]
+             ("small_preconditioner", small_preconditioner_part),
+             ("material_calibration", lambda: material_calibration_part(pos, rad)),
+             ("cavity_growth", cavity_part),
+             ("cavity_growth_gamma", lambda: cavity_part(params=("surface_tension",), merge=True))]
     only = set(sys.argv[1:])
     for name, fn in parts:
         if only and name not in only:
             continue
         t0 = time.perf_counter()
         print(name, flush=True)
-        result[name] = fn()
-        result[name]["part_wall_s"] = time.perf_counter() - t0
-        result[name]["load_average_after"] = list(os.getloadavg())
+        key = "cavity_growth" if name == "cavity_growth_gamma" else name   # γ merges into the cavity table
+        result[key] = fn()
+        result[key]["part_wall_s" if key == name else f"part_wall_s_{name}"] = time.perf_counter() - t0
+        result[key]["load_average_after" if key == name else f"load_average_after_{name}"] = list(os.getloadavg())
         if net.cache_info().currsize:
             result["n_pores"] = int(np.asarray(net().invasion.pore_mask).sum())
         # read-modify-write: parts may run in separate processes (python benchmarks/sensitivity.py PART ...)
@@ -391,7 +562,9 @@ def main():
         OUT.write_text(json.dumps(merged, indent=1))
         if name == "calibration":
             figure(result[name])
-        print(json.dumps(result[name], indent=1)[:2000], flush=True)
+        if name == "material_calibration":
+            figure_material(result[name])
+        print(json.dumps(result[key], indent=1)[:2000], flush=True)
 
 
 if __name__ == "__main__":

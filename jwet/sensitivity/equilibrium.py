@@ -161,8 +161,12 @@ def _tangential(contact, history, sliding, sign, fn, k_t, du, mu):
     return jnp.where(contact, ft, 0.0)
 
 
-def contacts(q, ref: Reference, params: EquilibriumParams) -> Contacts:
-    """The frozen-history contact forces at q = (x (N, 2), φ (N,)) (module docstring)."""
+def contacts(q, ref: Reference, params: EquilibriumParams, self_only: bool = False) -> Contacts:
+    """The frozen-history contact forces at q = (x (N, 2), φ (N,)) (module docstring).
+
+    ``self_only``: the neighbours' coordinates enter through ``stop_gradient``, so that the
+    derivative of row i is ∂r_i/∂q_i alone (the diagonal blocks, :func:`diagonal_blocks`);
+    the forces themselves are unchanged."""
     x, phi = q
     mat = params.material
     e_star, g_star, mu = mat.effective_young_modulus, mat.effective_shear_modulus, mat.friction
@@ -172,10 +176,13 @@ def contacts(q, ref: Reference, params: EquilibriumParams) -> Contacts:
     j = jnp.minimum(idx, n - 1)
     dx_ref = x - ref.position                       # Δx from the reference
     dphi = phi
+    # the neighbour side of each pair (held fixed under differentiation when self_only)
+    x_nb, dx_nb, dphi_nb = ((jax.lax.stop_gradient(x), jax.lax.stop_gradient(dx_ref), jax.lax.stop_gradient(dphi))
+                            if self_only else (x, dx_ref, dphi))
 
     # --- pairs (each row i carries the force on i, as the Dense list of the dynamics)
     c = ref.pair_contact
-    d = x[j] - x[:, None, :]
+    d = x_nb[j] - x[:, None, :]
     r = safe_norm(d)
     ri, rj = radius[:, None], radius[j]
     sigma = ri + rj
@@ -186,7 +193,7 @@ def contacts(q, ref: Reference, params: EquilibriumParams) -> Contacts:
     reduced = ri * rj / sigma
     fn = jnp.where(c, hertz_normal_force(jnp.where(c, r, sigma), sigma, e_star, reduced), 0.0)
     k_t = mindlin_stiffness(g_star, reduced, overlap)
-    du = (jnp.sum((dx_ref[:, None, :] - dx_ref[j]) * tangent, axis=-1) + dphi[:, None] * ri + dphi[j] * rj)
+    du = (jnp.sum((dx_ref[:, None, :] - dx_nb[j]) * tangent, axis=-1) + dphi[:, None] * ri + dphi_nb[j] * rj)
     ft = _tangential(c, ref.pair_history, ref.pair_sliding, ref.pair_sign, fn, k_t, du, mu)
     lever = jnp.where(c, ri - 0.5 * overlap, 0.0)
     pairs = dict(force=-fn[..., None] * normal + ft[..., None] * tangent, torque=lever * ft, normal_force=fn,
@@ -212,9 +219,10 @@ def contacts(q, ref: Reference, params: EquilibriumParams) -> Contacts:
     return Contacts(pairs, walls)
 
 
-def force_balance(q, ref: Reference, params: EquilibriumParams):
-    """r(q, p) = (F_i, T_i / R̄): the unbalanced force (N, 2) and scaled torque (N,) [N]."""
-    pairs, walls = contacts(q, ref, params)
+def force_balance(q, ref: Reference, params: EquilibriumParams, self_only: bool = False):
+    """r(q, p) = (F_i, T_i / R̄): the unbalanced force (N, 2) and scaled torque (N,) [N]
+    (``self_only``: as :func:`contacts`)."""
+    pairs, walls = contacts(q, ref, params, self_only)
     force = pairs["force"].sum(axis=1) + walls["force"].sum(axis=1) + params.external_force
     torque = pairs["torque"].sum(axis=1) + walls["torque"].sum(axis=1)
     act = ref.active
@@ -240,42 +248,125 @@ def _lstsq(a, b):
     return z
 
 
-def _tangent_solver(method: str, n: int):
+#: GMRES of the matrix-free solves: relative tolerance, Krylov size, restarts.
+GMRES_TOL, GMRES_RESTART, GMRES_MAXITER = 1e-12, 200, 20
+#: Tikhonov shift of the matrix-free solves, relative to the largest diagonal stiffness.
+SHIFT = 1e-10
+#: Regularisation of each 3 × 3 block of the block-Jacobi preconditioner, relative to its
+#: largest entry (a grain on one contact has a near-singular block: rolling about it).
+BLOCK_REG = 1e-8
+PRECONDITIONERS = ("block_jacobi", "none")
+
+
+def diagonal_blocks(z, ref: Reference, params: EquilibriumParams):
+    """(N, 3, 3) diagonal blocks ∂r_i/∂q_i of the force-balance Jacobian at the flat state z.
+
+    Rows and columns (x, y, φ) of grain i: the Hertz normal stiffness k_n n nᵀ, the
+    geometric term (F_n / r)(1 − n nᵀ), the Mindlin k_t and the lever couplings of every
+    contact of i, walls included, exactly as :func:`force_balance` has them (sticking
+    contacts: k_t t tᵀ; sliding ones: the μ k_n coupling of the cone). Computed by three
+    jvps of :func:`force_balance` with the neighbours' coordinates held fixed
+    (``self_only``): each moves every grain by the same unit step e_k and reads column k of
+    every block at once, O(N) work for the whole block diagonal."""
+    n = ref.position.shape[0]
+
+    def rows(zz):
+        fx, ft = force_balance(_unflat(zz, n), ref, params, self_only=True)
+        return jnp.concatenate([fx, ft[:, None]], axis=1)
+
+    def column(e):
+        v = _flat((jnp.broadcast_to(e[:2], (n, 2)), jnp.broadcast_to(e[2], (n,))))
+        return jax.jvp(rows, (z,), (v,))[1]
+
+    cols = jax.vmap(column)(jnp.eye(3, dtype=z.dtype))     # (3, N, 3): cols[k, i] = ∂r_i/∂q_i e_k
+    return jnp.transpose(cols, (1, 2, 0))
+
+
+def _block_jacobi(blocks, shift):
+    """The preconditioner M ≈ (J − shift)⁻¹ from the diagonal blocks J_ii: flat vectors in,
+    flat vectors out. Each block is regularised by ``BLOCK_REG`` of its largest entry."""
+    n = blocks.shape[0]
+    eye = jnp.eye(3, dtype=blocks.dtype)
+    reg = BLOCK_REG * jnp.max(jnp.abs(blocks), axis=(1, 2))
+    inv = jnp.linalg.inv(blocks - (shift + reg)[:, None, None] * eye)    # J_ii − shift = −(K_ii + shift)
+
+    def apply(v):
+        x, phi = _unflat(v, n)
+        w = jnp.einsum("nij,nj->ni", inv, jnp.concatenate([x, phi[:, None]], axis=1))
+        return _flat((w[:, :2], w[:, 2]))
+    return apply
+
+
+def _krylov(g, y, blocks=None):
+    """GMRES on A z = y, A = g − shift, g the linear map dq ↦ ∂r/∂q dq (flat), matrix-free.
+
+    ``blocks`` None: unpreconditioned (restarted, 'batched'), shift 1e-10 × the first
+    diagonal entry. Otherwise right-preconditioned by block Jacobi (:func:`diagonal_blocks`,
+    :func:`_block_jacobi`): GMRES on A M w = y, z = M w, so that its residual and stopping
+    test are those of the unpreconditioned system (JAX's own ``M=`` is a left
+    preconditioner: it stops on ‖M r‖, and with the near-singular blocks of grains on one
+    contact, ‖M‖ ~ 1e8 / k, the true residual stayed at 3e-8 on the mini pack);
+    shift 1e-10 × the largest diagonal entry; 'incremental' Givens QR, so a restart stops
+    as soon as the residual is below the tolerance."""
+    restart = min(GMRES_RESTART, y.shape[0])
+    if blocks is None:
+        diag = jax.vmap(lambda e: jnp.dot(e, g(e)))(jnp.eye(y.shape[0], dtype=y.dtype)[:1])
+        shift = SHIFT * jnp.abs(diag[0]) + 1e-300
+        z, _ = jax.scipy.sparse.linalg.gmres(lambda v: g(v) - shift * v, y, tol=GMRES_TOL, atol=0.0,
+                                             restart=restart, maxiter=GMRES_MAXITER)
+        return z
+    shift = SHIFT * jnp.max(jnp.abs(jnp.diagonal(blocks, axis1=1, axis2=2))) + 1e-300
+    m = _block_jacobi(blocks, shift)
+
+    def am(w):
+        v = m(w)
+        return g(v) - shift * v
+
+    w, _ = jax.scipy.sparse.linalg.gmres(am, y, tol=GMRES_TOL, atol=0.0, restart=restart, maxiter=GMRES_MAXITER,
+                                         solve_method="incremental")
+    return m(w)
+
+
+def _tangent_solver(method: str, blocks=None):
     if method == "dense":
         def solve(g, y):
             # g: the linear map dq ↦ ∂r/∂q dq (flat); materialise it column by column
             jac = jax.jacfwd(g)(jnp.zeros_like(y))
             return _lstsq(jac, y)
     elif method == "gmres":
+        # matrix-free: GMRES on jvps of r; the Tikhonov shift keeps rattlers solvable
+        # (their motion is then ~0)
         def solve(g, y):
-            # matrix-free: GMRES on jvps of r; a Tikhonov shift 1e-10 × the largest diagonal
-            # entry keeps rattlers solvable (their motion is then ~0)
-            diag = jax.vmap(lambda e: jnp.dot(e, g(e)))(jnp.eye(y.shape[0], dtype=y.dtype)[:1])
-            shift = 1e-10 * jnp.abs(diag[0]) + 1e-300
-            z, _ = jax.scipy.sparse.linalg.gmres(lambda v: g(v) - shift * v, y, tol=1e-12, atol=0.0,
-                                                 restart=min(200, y.shape[0]), maxiter=20)
-            return z
+            return _krylov(g, y, blocks)
     else:
         raise ValueError(f"tangent solver must be 'dense' or 'gmres', got {method!r}")
     return solve
 
 
 def equilibrium(ref: Reference, params: EquilibriumParams, *, newton_steps: int = 12, solver: str = "dense",
-                newton_solver: str = "dense"):
+                newton_solver: str = "dense", preconditioner: str = "block_jacobi"):
     """q*(p) = (x*, φ*), the root of :func:`force_balance` nearest the reference state.
 
     Newton's method from q_ref, ``newton_steps`` iterations (quadratic convergence: 4–6
     suffice from a DEM state at ratio 1e-4), each step's linear solve ``newton_solver``:
     "dense" (the Jacobian materialised, minimum-norm ``lstsq``: O(n³) time, O(n²) memory in
-    n = 3N unknowns) or "gmres" (Newton–Krylov: GMRES on jvps of r with the Tikhonov shift
-    of the tangent solve, O(n) memory per Krylov vector); the derivative through
+    n = 3N unknowns) or "gmres" (Newton–Krylov: GMRES on jvps of r with a Tikhonov shift
+    1e-10 of the stiffness, O(n) memory per Krylov vector); the derivative through
     ``jax.lax.custom_root`` with ``solver`` "dense" or "gmres" for the tangent solve of
-    Eq. (1). Pure and jittable; vmap over stacked ``params``. With ``solver="gmres"`` only
-    forward mode works (reverse mode would transpose JAX's gmres inside custom_root, not
-    implemented in jax 0.10.1); "dense" supports both. The Newton solver does not enter the
-    derivative (``custom_root`` differentiates the root, not the iterations).
+    Eq. (1). ``preconditioner`` of the GMRES solves: "block_jacobi" (the inverse 3 × 3
+    diagonal blocks of the stiffness, :func:`diagonal_blocks`: at the current iterate in
+    Newton, at q_ref in the tangent solve, held out of the derivative) or "none". Pure and
+    jittable; vmap over stacked ``params``. With ``solver="gmres"`` only forward mode works
+    (reverse mode would transpose JAX's gmres inside custom_root, not implemented in jax
+    0.10.1); "dense" supports both. The Newton solver does not enter the derivative
+    (``custom_root`` differentiates the root, not the iterations).
     """
+    if preconditioner not in PRECONDITIONERS:
+        raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}, got {preconditioner!r}")
     n = ref.position.shape[0]
+    z0 = _flat((ref.position, jnp.zeros(n, ref.position.dtype)))
+    precondition = preconditioner == "block_jacobi"
+    p_fixed = jax.lax.stop_gradient(params)          # the preconditioner carries no derivative
 
     def f(z):
         fx, ft = force_balance(_unflat(z, n), ref, params)
@@ -288,17 +379,16 @@ def equilibrium(ref: Reference, params: EquilibriumParams, *, newton_steps: int 
                 return z - _lstsq(jac, fun(z))
             return jax.lax.fori_loop(0, newton_steps, body, z0)
     elif newton_solver == "gmres":
-        krylov = _tangent_solver("gmres", n)
-
         def newton(fun, z0):
             def body(_, z):
-                return z - krylov(lambda v: jax.jvp(fun, (z,), (v,))[1], fun(z))
+                blocks = diagonal_blocks(z, ref, p_fixed) if precondition else None
+                return z - _krylov(lambda v: jax.jvp(fun, (z,), (v,))[1], fun(z), blocks)
             return jax.lax.fori_loop(0, newton_steps, body, z0)
     else:
         raise ValueError(f"newton_solver must be 'dense' or 'gmres', got {newton_solver!r}")
 
-    z0 = _flat((ref.position, jnp.zeros(n, ref.position.dtype)))
-    z = jax.lax.custom_root(f, z0, newton, _tangent_solver(solver, n))
+    ref_blocks = diagonal_blocks(z0, ref, p_fixed) if (precondition and solver == "gmres") else None
+    z = jax.lax.custom_root(f, z0, newton, _tangent_solver(solver, ref_blocks))
     return _unflat(z, n)
 
 
