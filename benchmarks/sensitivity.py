@@ -19,7 +19,13 @@ On the mini pack (jwet.sensitivity.examples: 93 grains, 222 pores), at the paper
 5. (``small_window``, ``small_equilibrium``) parts 1–2's cost comparison on the ``small`` scene
    (582 grains, 1248 pores), with the dense and the matrix-free (GMRES) equilibrium solves;
 6. (``cavity_growth``) the cavity of a coupled tiny run (θ = 120°, φ0 = 0.77) after a fixed
-   injected volume: central differences (±2 %) in θ, G, μ, Q, γ (forward runs).
+   injected volume: central differences (±2 %) in θ, G, μ, Q, γ (forward runs);
+   ``cavity_growth_gamma`` adds γ alone to the stored table (against a rerun base);
+7. (``small_preconditioner``) the block-Jacobi preconditioned Newton–Krylov equilibrium
+   against the dense one and the unpreconditioned GMRES on the ``small`` scene, one process;
+8. (``material_calibration``) G and μ recovered together by optax's L-BFGS from the creep
+   (P, displacement field) of the loaded mini pack after a friction drop, from 20 % off;
+   writes docs/img/sensitivity_calibration_material.png.
 
 Compile time is reported apart from run time (the median of 3 runs). Other work shared
 the 2 CPU cores while this ran: timings are noisy, compare the ratios.
@@ -245,25 +251,28 @@ def small_loaded_pack():
     return lp, ref, prm, mat, window, relax_s
 
 
-def small_preconditioner_part(newton_steps=4):
+def small_preconditioner_part(newton_steps=4, newton_steps_gmres=6):
     """The block-Jacobi preconditioned Newton–Krylov equilibrium against the dense one on the
     ``small`` scene, side by side in one process: forward (root + measures) and the Jacobian
-    in (G, μ); the dense values and Jacobian come from one program (vmapped jvps)."""
+    in (G, μ); the dense values and Jacobian come from one program (vmapped jvps). Each path
+    takes the Newton steps it needs from the DEM state (ratio 1e-7): dense 4 (ratio 1e-12),
+    Newton–Krylov 6 (2.5e-13; 3.3e-10 after 4)."""
     lp, ref, prm, mat, window, relax_s = small_loaded_pack()
     n = int(ref.position.shape[0])
     out = dict(scene="small (R_out 4.0 mm), phi0 0.84, seed 7", n_grains=n, n_unknowns=3 * n,
-               newton_steps=newton_steps, dem_relax_s=relax_s,
+               newton_steps=newton_steps, newton_steps_gmres=newton_steps_gmres, dem_relax_s=relax_s,
                n_contacts=int(ref.pair_contact.sum()) // 2 + int(ref.wall_contact.sum()),
                n_sliding=int(ref.pair_sliding.sum()) // 2 + int(ref.wall_sliding.sum()),
                gmres=dict(tol=eq.GMRES_TOL, restart=eq.GMRES_RESTART, maxiter=eq.GMRES_MAXITER,
-                          block_regularisation=eq.BLOCK_REG),
+                          block_regularisation=eq.BLOCK_REG, shift_preconditioned=eq.SHIFT_PRECONDITIONED,
+                          shift_unpreconditioned=eq.SHIFT),
                load_average_before=list(__import__("os").getloadavg()))
 
     def outcome(gm, solver="dense", preconditioner="block_jacobi"):
         p = eq.EquilibriumParams(prm.material.replace(shear_modulus=gm[0], friction=gm[1]), prm.external_force,
                                  prm.radius)
-        q = eq.equilibrium(ref, p, newton_steps=newton_steps, solver=solver, newton_solver=solver,
-                           preconditioner=preconditioner)
+        q = eq.equilibrium(ref, p, newton_steps=newton_steps if solver == "dense" else newton_steps_gmres,
+                           solver=solver, newton_solver=solver, preconditioner=preconditioner)
         m = eq.pack_measures(q, ref, p, window)
         cavity = jnp.min(jnp.linalg.norm(q[0], axis=1) - p.radius)
         return jnp.stack([m.phi, m.pressure, m.tau_max, cavity, eq.residual_ratio(q, ref, p)])
@@ -298,6 +307,9 @@ def small_preconditioner_part(newton_steps=4):
         block_jacobi_vs_dense_values_max_rel=float(np.max(np.abs(yb[:4] - yd[:4]) / np.abs(yd[:4]))),
         none_vs_dense_values_max_rel=float(np.max(np.abs(yn[:4] - yd[:4]) / np.abs(yd[:4]))),
         block_jacobi_vs_dense_jacobian_max_rel=float(np.max(np.abs(jb[:4] - jd[:4]) / scale)),
+        block_jacobi_vs_dense_jacobian_max_rel_per_entry=float(np.max(np.abs(jb[:4] - jd[:4]) / np.abs(jd[:4]))),
+        elasticities_dense={n: {"G": float(jd[i, 0] * gm0[0] / yd[i]), "mu": float(jd[i, 1] * gm0[1] / yd[i])}
+                            for i, n in enumerate(names)},
         mean_radius_m=r_bar, load_average_after=list(__import__("os").getloadavg()), **t)
     ratios = {}
     for key in t:

@@ -250,8 +250,14 @@ def _lstsq(a, b):
 
 #: GMRES of the matrix-free solves: relative tolerance, Krylov size, restarts.
 GMRES_TOL, GMRES_RESTART, GMRES_MAXITER = 1e-12, 200, 20
-#: Tikhonov shift of the matrix-free solves, relative to the largest diagonal stiffness.
+#: Tikhonov shift of the unpreconditioned GMRES solves, relative to the first diagonal entry.
 SHIFT = 1e-10
+#: Tikhonov shift of the block-Jacobi preconditioned solves, relative to the largest diagonal
+#: entry. The shift biases the solution by ~shift/λ along the soft modes: on the small scene
+#: dq*/dμ differed from the dense minimum-norm solve by 6.6e-5, 6.6e-7, 6.6e-9 at 1e-10, 1e-12,
+#: 1e-14 (linear in the shift). Preconditioned GMRES does not need it to converge; it only keeps
+#: the exactly singular blocks (rattlers: zero stiffness) invertible.
+SHIFT_PRECONDITIONED = 1e-14
 #: Regularisation of each 3 × 3 block of the block-Jacobi preconditioner, relative to its
 #: largest entry (a grain on one contact has a near-singular block: rolling about it).
 BLOCK_REG = 1e-8
@@ -306,7 +312,7 @@ def _krylov(g, y, blocks=None):
     test are those of the unpreconditioned system (JAX's own ``M=`` is a left
     preconditioner: it stops on ‖M r‖, and with the near-singular blocks of grains on one
     contact, ‖M‖ ~ 1e8 / k, the true residual stayed at 3e-8 on the mini pack);
-    shift 1e-10 × the largest diagonal entry; 'incremental' Givens QR, so a restart stops
+    shift ``SHIFT_PRECONDITIONED`` × the largest diagonal entry; 'incremental' Givens QR, so a restart stops
     as soon as the residual is below the tolerance."""
     restart = min(GMRES_RESTART, y.shape[0])
     if blocks is None:
@@ -315,7 +321,7 @@ def _krylov(g, y, blocks=None):
         z, _ = jax.scipy.sparse.linalg.gmres(lambda v: g(v) - shift * v, y, tol=GMRES_TOL, atol=0.0,
                                              restart=restart, maxiter=GMRES_MAXITER)
         return z
-    shift = SHIFT * jnp.max(jnp.abs(jnp.diagonal(blocks, axis1=1, axis2=2))) + 1e-300
+    shift = SHIFT_PRECONDITIONED * jnp.max(jnp.abs(jnp.diagonal(blocks, axis1=1, axis2=2))) + 1e-300
     m = _block_jacobi(blocks, shift)
 
     def am(w):
@@ -350,8 +356,9 @@ def equilibrium(ref: Reference, params: EquilibriumParams, *, newton_steps: int 
     Newton's method from q_ref, ``newton_steps`` iterations (quadratic convergence: 4–6
     suffice from a DEM state at ratio 1e-4), each step's linear solve ``newton_solver``:
     "dense" (the Jacobian materialised, minimum-norm ``lstsq``: O(n³) time, O(n²) memory in
-    n = 3N unknowns) or "gmres" (Newton–Krylov: GMRES on jvps of r with a Tikhonov shift
-    1e-10 of the stiffness, O(n) memory per Krylov vector); the derivative through
+    n = 3N unknowns) or "gmres" (Newton–Krylov: GMRES on jvps of r with a small Tikhonov
+    shift, O(n) memory per Krylov vector; from a DEM state at ratio 1e-7 it needs ~6 steps
+    where dense Newton needs 4); the derivative through
     ``jax.lax.custom_root`` with ``solver`` "dense" or "gmres" for the tangent solve of
     Eq. (1). ``preconditioner`` of the GMRES solves: "block_jacobi" (the inverse 3 × 3
     diagonal blocks of the stiffness, :func:`diagonal_blocks`: at the current iterate in

@@ -156,9 +156,9 @@ def test_gmres_and_vmap(mini_loaded):
 
 @pytest.mark.slow
 def test_newton_krylov_root_equals_dense_root(mini_loaded):
-    """newton_solver="gmres" (matrix-free: what scales to the small scene) finds the dense
-    Newton's root and, with the GMRES tangent solve, its derivative. Both solves are
-    Tikhonov-shifted/min-norm only in the floppy directions (rattlers), so the roots agree
+    """newton_solver="gmres" (matrix-free, block-Jacobi preconditioned by default: what scales
+    past the small scene) finds the dense Newton's root and, with the GMRES tangent solve, its
+    derivative. Both solves are Tikhonov-shifted/min-norm only in the floppy directions (rattlers), so the roots agree
     where the pack is stiff: centres to 1e-9 of the mean radius (the GMRES tolerance 1e-12
     on a stiffness spread over ~1e3), the residual ratio of the Krylov root below 1e-10,
     and dP/dG to 1e-6 relative (as GMRES against dense tangents in test_gmres_and_vmap)."""

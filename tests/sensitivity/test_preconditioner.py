@@ -54,7 +54,7 @@ def test_block_jacobi_gmres_solves_the_stiffness_system(mini_loaded):
         return eq._krylov(lambda v: jax.jvp(f, (z0,), (v,))[1], y, blocks)
 
     z = np.asarray(solve(y))
-    shift = eq.SHIFT * np.abs(np.diag(jac)).max()
+    shift = eq.SHIFT_PRECONDITIONED * np.abs(np.diag(jac)).max()
     a = jac - shift * np.eye(3 * n)
     y = np.asarray(y)
     assert np.linalg.norm(a @ z - y) < 1e-11 * np.linalg.norm(y)
