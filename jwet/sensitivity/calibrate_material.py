@@ -131,13 +131,17 @@ class MaterialCalibration:
 
 
 def calibrate_material(ref, prm, target: CreepObservation, start, window, *, iterations: int = 30,
-                       gtol: float = 1e-12, optimizer: optax.GradientTransformationExtraArgs | None = None,
-                       progress=None, **kwargs) -> MaterialCalibration:
+                       gtol: float = 1e-12, rtol_loss: float = 1e-16,
+                       optimizer: optax.GradientTransformationExtraArgs | None = None, progress=None,
+                       **kwargs) -> MaterialCalibration:
     """Fit (G, μ) to ``target`` from ``start`` = (G_0, μ_0) with optax (default L-BFGS).
 
     One jitted optimiser step: ``optax.value_and_grad_from_state`` (the line search's last
     value and gradient are reused) and the update with the loss as ``value_fn``. Stops after
-    ``iterations`` or when the loss gradient in v falls below ``gtol``.
+    ``iterations``, when the loss gradient in v falls below ``gtol``, or when the loss falls
+    below ``rtol_loss`` × its starting value (1e-16: parameters to ~1e-8 relative when the
+    model fits exactly, as with a synthetic observation; past it the line search works at
+    round-off and costs up to its 20 trial evaluations per iteration).
     """
     optimizer = optax.lbfgs() if optimizer is None else optimizer
     start = jnp.asarray(start, dtype=jnp.float64)
@@ -167,7 +171,7 @@ def calibrate_material(ref, prm, target: CreepObservation, start, window, *, ite
         if progress is not None:
             progress(g, mu, float(value))
         v = v_new
-        if out.grad_norm[-1] < gtol:
+        if out.grad_norm[-1] < gtol or out.loss[-1] < rtol_loss * out.loss[0]:
             break
     g, mu = (float(x) for x in start * jnp.exp(v))
     out.shear_modulus.append(g)
