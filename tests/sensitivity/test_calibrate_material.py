@@ -12,7 +12,8 @@ observation (P, u) is made at the hidden (G*, μ*) = (50 MPa, 0.09); checks:
   model that makes the observation is the one fitted, so the loss is 0 at the hidden value
   and L-BFGS converges superlinearly; 1e-6 is a residual ‖r‖ ≈ σ_min · 1e-6 ≈ 1e-5
   (loss 1e-10), far above the root's round-off (its residual ratio is 1e-13) and reached
-  in ~8 iterations (measured: 5.0000000e7, 0.0900000 after 10).
+  in ~8 iterations (measured: 5.0000000e7, 0.0900000 after 10). The run stops when the loss
+  is below 1e-16 of its start (``rtol_loss``): past that the line search works at round-off.
 """
 
 import jax
