@@ -27,6 +27,7 @@ differentiate).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -73,6 +74,9 @@ def _edge_mask(conns, n_nodes, throat_mask, node_mask):
     return ok
 
 
+# jitted: the host calls it between chunks (trapping after a remap), and an eager
+# lax.while_loop builds a new closure, so it compiled again at every call.
+@functools.partial(jax.jit, static_argnames=("n_nodes", "max_iter"))
 def connected_components(conns, n_nodes: int, *, throat_mask=None, node_mask=None, max_iter=None) -> Components:
     """Connected components of the graph (``n_nodes`` nodes, throats ``conns``) restricted to the masks.
 
