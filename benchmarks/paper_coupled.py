@@ -10,8 +10,10 @@ step invades one pore).
 
 Writes benchmarks/results/paper_coupled.json: device, dtype, sizes, the set-up time
 (packing load, triangulation, full capillary tables: compilation included), the first step
-(compilations) apart from the later ones, and per piece (flow, forces, relax, geometry,
-retriangulation, tables) the mean wall time of the later steps.
+(compilations) apart from the later ones, and per piece the mean wall time of the later
+steps (``MemberStep.times`` of :func:`jwet.coupling.step.coupled_step`: ``step``, the fused
+device step; ``geometry``, ``retriangulation``, ``tables`` where the host followed a
+re-triangulation; ``flow``, ``forces``, ``relax`` on the host path).
 """
 
 from __future__ import annotations
@@ -57,13 +59,15 @@ def main(argv=None):
     t0 = time.perf_counter()
     c = sim.init_coupled(pk, fluid, options=options)
     t_init = time.perf_counter() - t0
-    per_step = []
+    per_step, room = [], None
     for k in range(args.steps):
-        before = dict(c.timings)
         t0 = time.perf_counter()
-        c, rec, res = sim.coupled_step(c, options)
+        (s,), room = sim.coupled_step(c.system, [c.state], options, room)
+        jax.block_until_ready(s.state)
         wall = time.perf_counter() - t0
-        split = {name: c.timings[name] - before.get(name, 0.0) for name in c.timings}
+        if s.error is not None:
+            raise s.error
+        c, rec, split = sim.Coupled(c.system, s.state), s.record, dict(s.times)
         per_step.append(dict(wall_s=wall, relax_steps=c.relax_steps, n_invaded=int(c.flow.n_invaded),
                              breakpoints=int(rec.n_records), retriangulated=c.retriangulations, split_s=split))
         print(f"step {k + 1}: {wall:.1f} s", {n: round(v, 2) for n, v in split.items()}, flush=True)

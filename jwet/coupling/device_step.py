@@ -96,9 +96,21 @@ def reachable_rows(mask: jax.Array, rows: int) -> jax.Array:
     return jnp.where(jnp.arange(rows) < jnp.sum(mask), ids, ids[0])
 
 
-def _stepped_flow(c: CoupledState, options: CouplingOptions, capacity: int):
+def _stepped_flow(c: CoupledState, options: CouplingOptions, capacity: int, active=True):
+    """The flow advance of ``c``; none (``max_invaded`` = the invaded count: the chunk's loop
+    does not start) in a finished member's lane (``active`` False)."""
+    more = jnp.where(active, options.invasions_per_step, 0)
     return fi.flow_chunk(c.net, c.tables, c.fluid, c.flow, n_steps=options.max_flow_steps, event_capacity=capacity,
-                         options=options.flow, max_invaded=c.flow.n_invaded + options.invasions_per_step)
+                         options=options.flow, max_invaded=c.flow.n_invaded + more)
+
+
+def lanes_kept(active: jax.Array, new, old):
+    """``new`` in the lanes where ``active`` (B,) is True, ``old`` (the finished members'
+    state, as it is) elsewhere: the where-masked update of a batch with finished lanes."""
+    def pick(a, b):
+        return jnp.where(active.reshape(active.shape + (1,) * (jnp.ndim(a) - 1)), a, b)
+
+    return jax.tree.map(pick, new, old)
 
 
 def _loaded(system: System, c: CoupledState, st: fi.FlowState) -> CoupledState:
@@ -145,20 +157,31 @@ def step_key(system: System, options: CouplingOptions):
 
 @functools.partial(jax.jit, static_argnames=("system", "options", "capacity", "rows", "batched"))
 def device_step(system: System, states: CoupledState, options: CouplingOptions, capacity: int, rows: int,
-                batched: bool = True, dt=None) -> DeviceStep:
+                batched: bool = True, dt=None, active=None) -> DeviceStep:
+    """:func:`step_body` compiled (the arguments are static but for ``states``, ``dt`` and ``active``)."""
+    return step_body(system, states, options, capacity, rows, batched, dt, active)
+
+
+def step_body(system: System, states: CoupledState, options: CouplingOptions, capacity: int, rows: int,
+              batched: bool = True, dt=None, active=None) -> DeviceStep:
     """One coupling step of ``states`` between re-triangulations (module docstring): stacked
     states with a leading axis B (``batched``) or one member's state (no batch axis: the
     flow chunk and the relaxation are then the unbatched functions, so that a frozen run
     repeats the rigid driver's flow bit for bit). ``capacity``: the flow's event capacity;
     ``rows``: the table rows refreshed (a power of two, or P for all). Quasi-static
     mobility only (``options.mobility == "quasistatic"``). ``dt``: the DEM step [s]
-    (default ``system.dt``; :func:`step_key` passes it apart)."""
+    (default ``system.dt``; :func:`step_key` passes it apart). ``active``: (B,) bool, the
+    members that step (default all); the others are finished lanes kept as they are (their
+    state, counters and status unchanged: :func:`lanes_kept`; no flow advance, no
+    relaxation, flags all False/0), so that a batch keeps its shape, and its one compiled
+    program, while its members finish."""
     dt = system.dt if dt is None else dt
     vm = jax.vmap if batched else _one
-    flows, records = vm(lambda c: _stepped_flow(c, options, capacity))(states)
-    loaded = vm(lambda c, st: _loaded(system, c, st))(states, flows)
     shape = states.step.shape
-    moves = jnp.zeros(shape, bool) if options.frozen else flows.status == fi.RUNNING
+    active = jnp.ones(shape, bool) if active is None else jnp.asarray(active, bool).reshape(shape)
+    flows, records = vm(lambda c, a: _stepped_flow(c, options, capacity, a))(states, active)
+    loaded = lanes_kept(active, vm(lambda c, st: _loaded(system, c, st))(states, flows), states)
+    moves = jnp.zeros(shape, bool) if options.frozen else (flows.status == fi.RUNNING) & active
     # the loads are kept only where the grains move (a member whose flow stopped keeps its last)
     keep = moves.reshape(shape + (1, 1))
     loaded = dataclasses.replace(loaded, load=jnp.where(keep, loaded.load, states.load))
@@ -175,12 +198,31 @@ def device_step(system: System, states: CoupledState, options: CouplingOptions, 
                              jnp.where(moves, max_steps, 0), options.relax_tolerance, loaded.load)
     final, inverted, trigger, reach = vm(
         lambda c, g, s0: _followed(system, c, g, s0, options, rows))(loaded, gs, states.grain_state.step)
-    flags = DeviceFlags(moves, (gs.step - states.grain_state.step).astype(jnp.int32), gs.unbalanced_ratio,
-                        gs.error.astype(jnp.int32), inverted, trigger, reach)
+    final = lanes_kept(active, final, states)
+    zero = jnp.zeros(shape, jnp.int32)
+    flags = DeviceFlags(moves, jnp.where(active, (gs.step - states.grain_state.step).astype(jnp.int32), zero),
+                        gs.unbalanced_ratio, jnp.where(active, gs.error.astype(jnp.int32), zero),
+                        inverted & active, trigger & active, jnp.where(active, reach, zero))
     return DeviceStep(loaded, final, records, flags)
 
 
 # --------------------------------------------------------------------------- the host's part
+@dataclasses.dataclass(frozen=True)
+class StepProgram:
+    """:func:`device_step` with its static arguments bound, as a hashable function of
+    (states, dt, active): the key under which :func:`jwet.coupling.sharding.over_devices`
+    keeps its device-mapped program."""
+
+    system: System
+    options: CouplingOptions
+    capacity: int
+    rows: int
+    batched: bool
+
+    def __call__(self, states, dt, active):
+        return device_step(self.system, states, self.options, self.capacity, self.rows, self.batched, dt, active)
+
+
 class StepRoom(NamedTuple):
     """The static sizes one step hands the next: the flow's event capacity and the table
     rows of :func:`device_step` (None: the defaults); they only grow."""
@@ -210,26 +252,34 @@ def relax_result(flags, k: int, options: CouplingOptions) -> dyn.RelaxResult:
 
 
 def run_device_step(system: System, states: list[CoupledState], options: CouplingOptions, room: StepRoom,
-                    shard: bool = True):
+                    shard: bool = True, active=None):
     """:func:`device_step` of the members ``states``, again with 4× the event room while a
-    log overflowed. Returns (DeviceStep, host copy of the flags as numpy, room used),
-    or None when a member's neighbour list overflowed (the host drivers re-allocate it)."""
+    log overflowed. ``active``: which of them step (default all; a batch keeps its finished
+    members as masked lanes, :func:`device_step`). The batch axis goes over the devices
+    where it applies (:func:`jwet.coupling.sharding.over_devices`). Returns (DeviceStep,
+    host copy of the flags as numpy, room used), or None when a stepping member's
+    neighbour list overflowed (the host drivers re-allocate it)."""
     import numpy as np
 
     from jwet.coupling.follow import table_rows
-    from jwet.coupling.sharding import shard_batch
+    from jwet.coupling.sharding import over_devices
     from jwet.grains.state import GrainError
 
     batched = len(states) > 1
-    stacked = shard_batch(jax.tree.map(lambda *a: jnp.stack(a), *states), shard) if batched else states[0]
+    stacked = jax.tree.map(lambda *a: jnp.stack(a), *states) if batched else states[0]
+    lanes = np.ones(len(states), bool) if active is None else np.asarray(active, bool)
     cap = 4 * options.max_flow_steps if room.capacity is None else int(room.capacity)
     rows = table_rows(states[0].net.n_pores, 0) if room.rows is None else int(room.rows)
     key_system, key_options = step_key(system, options)
     dt = jnp.asarray(system.dt, states[0].grain_state.position.dtype)
+    mask = jnp.asarray(lanes if batched else lanes[0])
     while True:
-        out = device_step(key_system, stacked, key_options, cap, rows, batched, dt)
+        run = over_devices(StepProgram(key_system, key_options, cap, rows, batched),
+                           len(states) if batched and shard else 0, (True, False, True))
+        out = run(stacked, dt, mask)
         flow_err, flags = jax.device_get((out.after_flow.flow.error, out.flags))
-        if cap >= EVENT_LIMIT or not np.any(np.asarray(flow_err) & fi.ERR_EVENT_LOG):
+        overflow = (np.atleast_1d(np.asarray(flow_err)) & fi.ERR_EVENT_LOG) != 0
+        if cap >= EVENT_LIMIT or not np.any(overflow & lanes):
             break
         cap *= 4
     flags = DeviceFlags(*(np.atleast_1d(np.asarray(f)) for f in flags))

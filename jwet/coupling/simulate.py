@@ -99,7 +99,10 @@ def run_members(members: list[Coupled], options: CouplingOptions, *, save: SaveA
     Every step takes the running members (status RUNNING, under ``max_coupling_steps``)
     through :func:`coupled_step`; a member that stops (breakthrough, or a failure of its
     flow, its grains or its network: its status and reason say which) keeps its state and
-    reports; the others go on. ``stop()``, checked between steps, ends every running
+    reports; the others go on. A batch (B > 1) keeps every member as a lane of one stacked
+    program: the finished ones are masked (``coupled_step(..., active=)``: their state is
+    carried unchanged, a stopped status never goes back), so that the batch's shape, and
+    its compiled program, stay the same while its members finish. ``stop()``, checked between steps, ends every running
     member (STOPPED); ``progress(c)`` and ``checkpoint(c)`` are called for each member
     after each of its steps. An exception of the step as a whole ends every running member
     (FAILED). ``throw=True`` raises at the first failure instead (a single member: the
@@ -121,7 +124,13 @@ def run_members(members: list[Coupled], options: CouplingOptions, *, save: SaveA
                 recs[i].finish(RunStatus.STOPPED, f"stopped from outside after {recs[i].c.step} coupling steps")
             break
         try:
-            steps, capacity = coupled_step(system, [recs[i].c.state for i in live], options, capacity, shard=shard)
+            if len(recs) == 1:
+                steps, capacity = coupled_step(system, [recs[0].c.state], options, capacity, shard=shard)
+            else:       # every member a lane of the one batched program; the finished ones masked
+                lanes = [i in live for i in range(len(recs))]
+                steps, capacity = coupled_step(system, [r.c.state for r in recs], options, capacity, shard=shard,
+                                               active=lanes)
+                steps = [steps[i] for i in live]
         except (SimulationError, ValueError) as err:
             if throw:
                 raise

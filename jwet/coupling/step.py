@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from jwet.coupling.fluid_forces import pressure_forces
 from jwet.coupling.follow import follow_grains
 from jwet.coupling.options import CouplingOptions, SimulationError
-from jwet.coupling.sharding import shard_batch
+from jwet.coupling.sharding import over_devices, shard_batch
 from jwet.coupling.state import CoupledState, CouplingError, System
 from jwet.flow import interface as fi
 from jwet.flow import trapping as tr
@@ -88,11 +88,13 @@ def advance_flow(states: list[CoupledState], options: CouplingOptions, capacity=
                                       event_capacity=cap, options=options.flow, max_invaded=cap_inv),
             options.max_flow_steps, capacity)
         return [st], [rec], capacity
-    args = shard_batch((_stack([c.net for c in states]), _stack([c.tables for c in states]),
-                        _stack([c.fluid for c in states]), _stack([c.flow for c in states]),
-                        jnp.stack([c.flow.n_invaded + options.invasions_per_step for c in states])), shard)
+    args = (_stack([c.net for c in states]), _stack([c.tables for c in states]),
+            _stack([c.fluid for c in states]), _stack([c.flow for c in states]),
+            jnp.stack([c.flow.n_invaded + options.invasions_per_step for c in states]))
+    n = len(states) if shard else 0
     st, rec, capacity = fi.with_event_room(
-        lambda cap: _batched_flow_chunk(options.max_flow_steps, options.flow, cap)(*args),
+        lambda cap: over_devices(_batched_flow_chunk(options.max_flow_steps, options.flow, cap), n,
+                                 (True,) * 5)(*args),
         options.max_flow_steps, capacity)
     return [_member(st, k) for k in range(len(states))], [_member(rec, k) for k in range(len(states))], capacity
 
@@ -181,7 +183,7 @@ def _failure_bit(err: Exception) -> int:
 
 
 def coupled_step(system: System, states: list[CoupledState], options: CouplingOptions, room=None, *,
-                 shard: bool = True, fused: bool = True):
+                 shard: bool = True, fused: bool = True, active=None):
     """One coupling step of the members ``states`` (all RUNNING; module docstring).
 
     ``fused`` (default): the step is :func:`jwet.coupling.device_step.device_step`, one
@@ -191,20 +193,27 @@ def coupled_step(system: System, states: list[CoupledState], options: CouplingOp
     overflowed neighbour list take the host path, :func:`host_step` (also ``fused=False``).
     ``room``: the :class:`~jwet.coupling.device_step.StepRoom` the previous step returned.
     ``shard``: the batch axis over the devices where it applies (:mod:`.sharding`).
+    ``active``: (B,) bool, the members that step; the others are finished lanes, kept as
+    they are in the one program of the batch (their entries in the returned list are None).
     Returns ([MemberStep] in the order of ``states``, StepRoom for the next step)."""
     from jwet.coupling.device_step import StepRoom, run_device_step
 
     room = StepRoom() if room is None else room
+    live = list(range(len(states))) if active is None else [k for k, a in enumerate(active) if a]
     if fused and options.mobility == "quasistatic":
         t = _time.perf_counter()
-        ran = run_device_step(system, states, options, room, shard)
+        ran = run_device_step(system, states, options, room, shard, active)
         if ran is not None:
-            return _from_device(system, states, options, *ran, share=(_time.perf_counter() - t) / len(states))
-    steps, capacity = host_step(system, states, options, room.capacity, shard=shard)
-    return steps, room._replace(capacity=capacity)
+            return _from_device(system, states, options, *ran, share=(_time.perf_counter() - t) / len(live),
+                                live=live)
+    steps, capacity = host_step(system, [states[k] for k in live], options, room.capacity, shard=shard)
+    full = [None] * len(states)
+    for k, s in zip(live, steps):
+        full[k] = s
+    return full, room._replace(capacity=capacity)
 
 
-def _from_device(system, states, options, out, flags, room, share: float):
+def _from_device(system, states, options, out, flags, room, share: float, live):
     """The members' steps from :func:`~jwet.coupling.device_step.run_device_step`'s output."""
     from jwet.coupling.device_step import _member, relax_result
     from jwet.coupling.follow import reachable_pores, table_rows
@@ -212,8 +221,8 @@ def _from_device(system, states, options, out, flags, room, share: float):
     batched = len(states) > 1
     p = states[0].net.n_pores
     need = int(flags.reachable.max(initial=0))
-    steps = []
-    for k in range(len(states)):
+    steps = [None] * len(states)
+    for k in live:
         times = {"step": share}
         after, rec = _member(out.after_flow, k, batched), _member(out.record, k, batched)
         res, reason, error = None, "", None
@@ -232,7 +241,7 @@ def _from_device(system, states, options, out, flags, room, share: float):
             except (SimulationError, ValueError) as err:      # this member stops and reports
                 reason, error = (str(err) if isinstance(err, SimulationError) else f"{type(err).__name__}: {err}"), err
         c = _settled(c, _failure_bit(error) if error is not None else 0)
-        steps.append(MemberStep(c, rec, res, reason, error, times))
+        steps[k] = MemberStep(c, rec, res, reason, error, times)
     return steps, room._replace(rows=max(room.rows, table_rows(p, need)))
 
 

@@ -182,6 +182,45 @@ def test_a_failing_member_reports_while_the_others_finish(mixed_batch):
     assert statuses.tolist() == [RunStatus.STEP_CAP, RunStatus.STEP_CAP, RunStatus.FAILED]
 
 
+def test_finished_members_stay_masked_lanes_of_one_compiled_program(tiny_packings):
+    """Three members that finish one after the other (started at coupling steps 2, 1 and 0
+    of a cap of 3: 3, then 2, then 1 running) stay lanes of one batch: device_step's jit
+    cache does not grow after the batch's first step (before, each drop in the running
+    count, 3 → 2 → 1, compiled the step again for the new batch shape), and every member
+    equals the same member run alone from the same start: same steps, statuses and
+    invasions, P_inj to 1e-10 relative, positions to 1e-12 m (the tolerances of the batch
+    test above: the batched and single programs sum in another order)."""
+    import dataclasses
+
+    from jwet.coupling.device_step import device_step
+
+    options = dataclasses.replace(OPTIONS, max_coupling_steps=3)
+    pks = [tiny_packings[0.84], tiny_packings[0.68], tiny_packings[0.84]]
+    q = fi.rate_for_capillary_number(0.5, pks[0].scene)
+    fluids = driver.stack_fluids([fi.paper_fluids(t, q) for t in (140.0, 120.0, 150.0)])
+    members = sim.init_padded(pks, fluids, [GrainMaterial(), GrainMaterial(shear_modulus=100e6), GrainMaterial()],
+                              options)
+    starts = []
+    for k, m in enumerate(members):          # member k starts k steps into its run
+        state, room = m.state, None
+        for _ in range(k):
+            (s,), room = sim.coupled_step(m.system, [state], options, room)
+            state = s.state
+        starts.append(m.with_state(state))
+    assert [c.step for c in starts] == [0, 1, 2]
+    seen = []
+    batch = sim.run_members(starts, options, progress=lambda c: seen.append((c.step, device_step._cache_size())))
+    assert [step for step, _ in seen] == [1, 2, 3, 2, 3, 3]          # 3, then 2, then 1 member stepping
+    assert len({size for _, size in seen}) == 1, seen                  # no compilation after the first step
+    alone = [sim.run_members([c], options)[0] for c in starts]
+    for b, a in zip(batch, alone):
+        assert b.status is a.status is RunStatus.STEP_CAP and b.final.step == a.final.step == 3
+        np.testing.assert_array_equal(b.n_invaded, a.n_invaded)
+        np.testing.assert_allclose(b.inlet_pressure, a.inlet_pressure, rtol=1e-10)
+        np.testing.assert_allclose(np.asarray(b.final.grain_state.position),
+                                   np.asarray(a.final.grain_state.position), rtol=0, atol=1e-12)
+
+
 _SHARDED = textwrap.dedent("""
     import json, sys
     import jax
@@ -195,24 +234,34 @@ _SHARDED = textwrap.dedent("""
     q = fi.rate_for_capillary_number(0.5, pk.scene)
     fluids = driver.stack_fluids([fi.paper_fluids(t, q) for t in (140.0, 120.0)])
     o = sim.CouplingOptions(max_coupling_steps=2, max_relax_steps=300)
+    from jwet.coupling import sharding
+    assert sharding.batch_devices(2) == 2
+    split, plain = [], sharding.over_devices
+    def spy(fn, n, batched):                 # records whether each step's program was split
+        run = plain(fn, n, batched)
+        split.append(run is not fn)
+        return run
+    sharding.over_devices = spy
     out = {}
     for shard in (True, False):
+        split.clear()
         res = sim.simulate_batch(pk, fluids, options=o, shard=shard)
+        out["split" + str(shard)] = split[:]
         out[str(shard)] = [dict(n=r.n_invaded.tolist(), p=r.inlet_pressure.tolist(),
                                 x=np.asarray(r.final.grain_state.position).tolist()) for r in res]
     print("RESULT" + json.dumps(out))
 """)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 18 item 3: the breakpoint search's kept-factor solve "
-                   "(klujax FFI calls with side effects, jwet/flow/direct.py Subspace) cannot be SPMD-partitioned: "
-                   "XLA refuses 'Side-effect HLO must have sharding' (spmd_partitioner.cc); needs shard_map "
-                   "over the batch axis instead of automatic partitioning")
 def test_the_sharded_batch_equals_the_unsharded_one(tiny_packings, tmp_path):
     """Two members on two forced host devices (XLA_FLAGS=--xla_force_host_platform_device_count=2,
-    in a subprocess: the flag must be set before JAX starts): the batch axis sharded one
-    member per device gives the unsharded batch's invasions, P_inj and positions to 1e-12
-    relative (the partitioned program may fuse differently; measured: identical)."""
+    in a subprocess: the flag must be set before JAX starts): the batch axis split one
+    member per device (jax.shard_map: each device runs the batch's program on its own
+    member; automatic SPMD partitioning refuses the flow's side-effecting klujax FFI calls)
+    gives the unsharded batch's invasions, P_inj and positions to 1e-12 relative (a block
+    of one member is compiled apart from the block of two, and may fuse otherwise). The
+    subprocess also checks that every step of the sharded batch ran the device-split
+    program (sharding.over_devices returned a shard_map) and none of the unsharded one did."""
     from jwet import io
 
     path = io.save_packing(tmp_path / "packing.h5", tiny_packings[0.84])
@@ -222,6 +271,7 @@ def test_the_sharded_batch_equals_the_unsharded_one(tiny_packings, tmp_path):
                          timeout=1800)
     assert run.returncode == 0, run.stderr[-3000:]
     out = json.loads(run.stdout.split("RESULT", 1)[1])
+    assert out["splitTrue"] and all(out["splitTrue"]) and not any(out["splitFalse"])
     for s, u in zip(out["True"], out["False"]):
         assert s["n"] == u["n"]
         np.testing.assert_allclose(s["p"], u["p"], rtol=1e-12)
