@@ -239,7 +239,7 @@ _SHARDED = textwrap.dedent("""
     split, plain = [], sharding.over_devices
     def spy(fn, n, batched):                 # records whether each step's program was split
         run = plain(fn, n, batched)
-        split.append(run is not fn)
+        split.append(run != fn)              # not the program itself (an equal one, cached) but its shard_map
         return run
     sharding.over_devices = spy
     out = {}
