@@ -306,7 +306,7 @@ def test_a_member_that_fails_reports_while_the_others_finish(tiny_packings, tmp_
     assert "1 coupling-step cap reached, 1 failed" in capsys.readouterr().out
 
 
-@pytest.mark.slow   # not yet seen passing: its run had not reached it at the session deadline (issue 18)
+@pytest.mark.slow   # 194 s on 2 cores (seen passing 2026-12-21, load ~4)
 def test_a_member_whose_run_fails_reports_while_the_others_finish(tiny_packings, tmp_path, capsys):
     """A member of a valid but impossibly soft material (G = 1 mPa, accepted: G > 0) cannot
     carry the pore pressures: inside its first relaxation an overlap passes half a grain
