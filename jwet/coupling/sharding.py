@@ -28,14 +28,15 @@ BATCH_AXIS = "members"
 
 @functools.lru_cache(maxsize=None)
 def batch_mesh(n_devices: int) -> Mesh:
-    """The 1-D mesh over the first ``n_devices`` devices."""
-    return Mesh(np.array(jax.devices()[:n_devices]), (BATCH_AXIS,))
+    """The 1-D mesh over the first ``n_devices`` devices of this process (under
+    ``jax.distributed`` each process runs its own batches: :mod:`jwet.sweep.distributed`)."""
+    return Mesh(np.array(jax.local_devices()[:n_devices]), (BATCH_AXIS,))
 
 
 def batch_devices(n_members: int) -> int:
     """How many devices a batch of ``n_members`` is split over: the device count D when
     D ≥ 2 divides B, else 0 (not split)."""
-    d = jax.device_count()
+    d = jax.local_device_count()
     return d if d >= 2 and n_members and n_members % d == 0 else 0
 
 
