@@ -246,9 +246,7 @@ def test_cli_exit_codes(straight, tmp_path, capsys):
 # ------------------------------------------------------------------------- two processes
 
 
-@pytest.mark.slow   # two fresh processes compile the coupled run from scratch (minutes on 2 cores)
-@pytest.mark.xfail(strict=False, reason="issue 18: failed on 2026-12-21 (both processes exit 1 inside run_device_step; "
-                   "likely the batch split over the runtime's global devices, fixed to local devices after, not rerun)")
+@pytest.mark.slow   # two fresh processes compile the coupled run from scratch (193 s on 2 cores, 2026-12-21)
 def test_two_processes_make_the_same_file_as_one(straight, tmp_path):
     """``jwet sweep`` as two processes of one jax.distributed runtime on localhost (CPU):
     process p runs batches j with j % 2 == p and writes its part; process 0 merges. The
