@@ -246,7 +246,7 @@ def test_cli_exit_codes(straight, tmp_path, capsys):
 # ------------------------------------------------------------------------- two processes
 
 
-@pytest.mark.slow   # two fresh processes compile the coupled run from scratch (minutes on 2 cores)
+@pytest.mark.slow   # two fresh processes compile the coupled run from scratch (193 s on 2 cores, 2026-12-21)
 def test_two_processes_make_the_same_file_as_one(straight, tmp_path):
     """``jwet sweep`` as two processes of one jax.distributed runtime on localhost (CPU):
     process p runs batches j with j % 2 == p and writes its part; process 0 merges. The
@@ -306,7 +306,7 @@ def test_a_member_that_fails_reports_while_the_others_finish(tiny_packings, tmp_
     assert "1 coupling-step cap reached, 1 failed" in capsys.readouterr().out
 
 
-@pytest.mark.slow   # not yet seen passing: its run had not reached it at the session deadline (issue 18)
+@pytest.mark.slow   # 194 s on 2 cores (seen passing 2026-12-21, load ~4)
 def test_a_member_whose_run_fails_reports_while_the_others_finish(tiny_packings, tmp_path, capsys):
     """A member of a valid but impossibly soft material (G = 1 mPa, accepted: G > 0) cannot
     carry the pore pressures: inside its first relaxation an overlap passes half a grain
