@@ -34,9 +34,9 @@ def reachable_pores(net, st: fi.FlowState, options: CouplingOptions) -> np.ndarr
     """Pores within ``invasions_per_step + 1`` throats of the invaded cluster (the front and
     the pores it can reach in one flow advance): the rows whose thresholds must follow the
     grains before the next advance. Padded by repeating the first id to a power of two, at
-    least min(2^⌈log2 P/4⌉, 512) (one compilation for small networks; on the paper's 13 238
-    pores 512 rows instead of 4096, the table refresh being ~4.6 ms per row there), and
-    doubled as the front grows; all pores when that reaches P."""
+    least 512 (:func:`table_rows`: one compilation for networks of up to 512 pores; on the
+    paper's 13 238 pores 512 rows, not all), and doubled as the front grows; all pores when
+    that reaches P."""
     inv = net.invasion
     p = net.n_pores
     nb = np.asarray(inv.neighbors)
@@ -57,9 +57,15 @@ def reachable_pores(net, st: fi.FlowState, options: CouplingOptions) -> np.ndarr
 
 def table_rows(n_pores: int, n_reachable: int) -> int:
     """The padded row count of :func:`reachable_pores` for ``n_reachable`` rows: a power of
-    two, at least min(2^⌈log2 P/4⌉, 512); ``n_pores`` (all rows) when that reaches P."""
+    two, at least 512; ``n_pores`` (all rows) when that reaches P.
+
+    The row count is static in the fused step (:func:`jwet.coupling.device_step.device_step`),
+    so every growth compiles the step again; networks of up to 512 pores refresh every row
+    from the start (one compilation: the tiny scene's 459 pores once compiled the step at
+    128 and again at 256 rows, docs/capillary.md "Cost and start-up"). Rows that are not
+    reachable cost only their refresh (the flow cannot reach them before the next refresh)."""
     pow2 = lambda n: 1 << int(np.ceil(np.log2(max(n, 1))))  # noqa: E731
-    k = max(min(pow2(max(n_pores // 4, 64)), 512), pow2(n_reachable))
+    k = max(512, pow2(n_reachable))
     return n_pores if k >= n_pores else k
 
 

@@ -28,7 +28,7 @@ from jwet.config import require_x64
 from jwet.coupling.options import CouplingOptions, SimulationError
 from jwet.coupling.rigid_network import flow_network
 from jwet.flow import interface as fi
-from jwet.flow.driver import member_tables, stack_fluids
+from jwet.flow.tables import initial_tables
 from jwet.grains import dynamics as dyn
 from jwet.network import network_geometry, network_spec, triangulate
 from jwet.params import GrainMaterial
@@ -158,8 +158,9 @@ def state_at_rest(system: System, fluid, material, grains, gstate, options: Coup
     check_topology(topo, "at the start")
     geom = network_geometry(topo, pos, radii, spec)
     net = flow_network(topo, geom, pos, radii, spec)
-    # the driver's compiled table body, so that frozen runs equal the rigid driver's runs
-    tables = jax.tree.map(lambda a: a[0], member_tables(net, stack_fluids([fluid]), options.flow))
+    # the driver's table program (the block refresh every later refresh uses), so that
+    # frozen runs equal the rigid driver's runs and a run compiles the tables once
+    tables = initial_tables(net, fluid, options.flow)
     i32 = lambda v=0: jnp.asarray(v, jnp.int32)  # noqa: E731
     f64 = lambda: jnp.zeros((), jnp.result_type(float))  # noqa: E731
     return CoupledState(grain_state=gstate, flow=fi.init_flow(net), topology=topo, geometry=geom, net=net,

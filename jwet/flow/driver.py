@@ -28,6 +28,7 @@ import numpy as np
 
 from jwet.config import require_x64
 from jwet.flow import interface as fi
+from jwet.flow.tables import initial_tables
 
 
 class FlowError(RuntimeError):
@@ -138,7 +139,7 @@ def run_interface(net: fi.FlowNetwork, fluid: fi.FluidProperties, options: fi.Fl
     """
     require_x64()
     throw = throw if raise_on_error is None else raise_on_error
-    tables = jax.tree.map(lambda a: a[0], member_tables(net, stack_fluids([fluid]), options))
+    tables = initial_tables(net, fluid, options)
     st = fi.init_flow(net) if state is None else state
     store = {f: [] for f in _STEP_FIELDS + _EVENT_FIELDS}
     t0 = _time.perf_counter()

@@ -134,3 +134,19 @@ def _refresh_block(net: FlowNetwork, fluid: FluidProperties, tables: PoreTables,
 
 
 _refresh_block_jit = jax.jit(_refresh_block, static_argnames=("options",))
+
+
+def initial_tables(net: FlowNetwork, fluid: FluidProperties, options: FlowOptions = FlowOptions()) -> PoreTables:
+    """:func:`pore_tables` of one member, computed as :func:`refresh_tables` of every row.
+
+    The same values as :func:`pore_tables`, bit for bit (each row is the same computation:
+    tests/flow/test_table_speed_equivalence.py), through the block program that every later
+    refresh of the run uses, so that a run compiles the table program once for its start
+    and its refreshes (docs/capillary.md, "Cost and start-up").
+    """
+    p = net.invasion.centres.shape[0]
+    dtype = jnp.result_type(net.pore_volume)
+    zeros = lambda dt=dtype: jnp.zeros((p, 8), dt)  # noqa: E731
+    empty = PoreTables(kappa=zeros(), kind=zeros(jnp.int32), entry_pressure=zeros(), fill_pressure=zeros(),
+                       capacitor_volume=zeros(), battery=jnp.zeros((), dtype))
+    return refresh_tables(net, fluid, empty, np.arange(p, dtype=np.int32), options)

@@ -105,3 +105,24 @@ def test_refresh_tables_in_blocks_equals_pore_tables(tiny_packings):
             got, want, old = (np.asarray(getattr(t, name)) for t in (out, full, stale))
             np.testing.assert_array_equal(got[touched], want[touched], err_msg=name)
             np.testing.assert_array_equal(got[~touched], old[~touched], err_msg=name)
+
+
+def test_initial_tables_equal_pore_tables(tiny_packings):
+    """initial_tables (a run's first tables, through the block refresh that its later
+    refreshes use, so the table program compiles once per run) equals pore_tables entry for
+    entry, battery included: each row is the same computation. Exact equality, because the
+    coupled and rigid drivers rely on the same tables bit for bit (frozen runs equal rigid
+    runs). The tiny 0.68 pack at 46° and 140° (imbibition and drainage events)."""
+    from jwet.coupling.rigid_network import rigid_flow_network
+    from jwet.flow import interface as fi
+    from jwet.flow import tables as tb
+
+    pk = tiny_packings[0.68]
+    net, _ = rigid_flow_network(pk.positions, pk.radii, pk.scene)
+    for theta in (46.0, 140.0):
+        fluid = fi.paper_fluids(theta, 1e-10)
+        full, first = fi.pore_tables(net, fluid), tb.initial_tables(net, fluid)
+        for name in ("kappa", "kind", "entry_pressure", "fill_pressure", "capacitor_volume", "battery"):
+            got, want = np.asarray(getattr(first, name)), np.asarray(getattr(full, name))
+            assert got.dtype == want.dtype, name
+            np.testing.assert_array_equal(got, want, err_msg=f"{name} at {theta}")
