@@ -191,6 +191,7 @@ def test_sweep_file_round_trips(straight, tmp_path):
                                                                "fig4_sweep_phase_diagram.png"]
 
 
+@pytest.mark.slow   # 187 s on 2 cores (an interrupted sweep, then its resume); seen passing 2026-12-21
 def test_an_interrupted_sweep_resumed_equals_one_run_straight_through(straight, tiny_packings, tmp_path):
     """KeyboardInterrupt from the progress callback in the second batch: the file keeps the
     first batch (statuses 0 for the second); the same call again reruns only the second

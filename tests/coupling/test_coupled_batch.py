@@ -182,6 +182,7 @@ def test_a_failing_member_reports_while_the_others_finish(mixed_batch):
     assert statuses.tolist() == [RunStatus.STEP_CAP, RunStatus.STEP_CAP, RunStatus.FAILED]
 
 
+@pytest.mark.slow   # 113 s on 2 cores (three members to a step cap of 3, each also alone); seen passing 2026-12-21
 def test_finished_members_stay_masked_lanes_of_one_compiled_program(tiny_packings):
     """Three members that finish one after the other (started at coupling steps 2, 1 and 0
     of a cap of 3: 3, then 2, then 1 running) stay lanes of one batch: device_step's jit
@@ -253,6 +254,7 @@ _SHARDED = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow   # 300 s on 2 cores (a subprocess with two forced host devices compiles the step twice); seen passing 2026-12-21
 def test_the_sharded_batch_equals_the_unsharded_one(tiny_packings, tmp_path):
     """Two members on two forced host devices (XLA_FLAGS=--xla_force_host_platform_device_count=2,
     in a subprocess: the flag must be set before JAX starts): the batch axis split one

@@ -575,6 +575,7 @@ def test_coarse_grid_rule():
         fi.FlowOptions(coarse_grid=-2)
 
 
+@pytest.mark.slow   # 102 s on 2 cores (one run per solver path); every path against spsolve stays in tests/flow/test_pressure.py
 def test_solver_choices_give_the_same_run(nets, ca05):
     """The linear-solver options change how the pressures are found, not the physics.
 
