@@ -2,7 +2,8 @@
 block of members (:func:`jax.shard_map`).
 
 A batch of B members (the leading axis of every stacked leaf) is split over the D devices
-of ``jax.devices()`` when B is a multiple of D: each device holds B/D members and runs the
+of ``jax.local_devices()`` (this process's: a multi-process sweep splits its grid by
+process first) when B is a multiple of D: each device holds B/D members and runs the
 batch's program, unpartitioned, on them (:func:`over_devices`: ``jax.shard_map`` over the
 batch axis, the members being independent). Automatic SPMD partitioning (a
 ``NamedSharding`` on the inputs of the jitted step) cannot be used: the flow's
