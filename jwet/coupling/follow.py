@@ -61,9 +61,8 @@ def table_rows(n_pores: int, n_reachable: int) -> int:
 
     The row count is static in the fused step (:func:`jwet.coupling.device_step.device_step`),
     so every growth compiles the step again; networks of up to 512 pores refresh every row
-    from the start (one compilation: the tiny scene's 459 pores once compiled the step at
-    128 and again at 256 rows, docs/capillary.md "Cost and start-up"). Rows that are not
-    reachable cost only their refresh (the flow cannot reach them before the next refresh)."""
+    from the start and compile it once (docs/capillary.md "Cost and start-up"). A refresh of
+    the reachable subset is not exact (a run differs from the all-rows run: same section)."""
     pow2 = lambda n: 1 << int(np.ceil(np.log2(max(n, 1))))  # noqa: E731
     k = max(512, pow2(n_reachable))
     return n_pores if k >= n_pores else k

@@ -74,8 +74,8 @@ def _edge_mask(conns, n_nodes, throat_mask, node_mask):
     return ok
 
 
-# jitted: the host calls it between chunks (trapping after a remap), and an eager
-# lax.while_loop builds a new closure, so it compiled again at every call.
+# Jitted with static sizes: the host calls it between chunks, and one compilation must
+# serve every call of a network size (an eager lax.while_loop compiles at each call).
 @functools.partial(jax.jit, static_argnames=("n_nodes", "max_iter"))
 def connected_components(conns, n_nodes: int, *, throat_mask=None, node_mask=None, max_iter=None) -> Components:
     """Connected components of the graph (``n_nodes`` nodes, throats ``conns``) restricted to the masks.
