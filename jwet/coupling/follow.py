@@ -61,8 +61,9 @@ def table_rows(n_pores: int, n_reachable: int) -> int:
 
     The row count is static in the fused step (:func:`jwet.coupling.device_step.device_step`),
     so every growth compiles the step again; networks of up to 512 pores refresh every row
-    from the start and compile it once (docs/capillary.md "Cost and start-up"). A refresh of
-    the reachable subset is not exact (a run differs from the all-rows run: same section)."""
+    from the start and compile it once (docs/capillary.md "Cost and start-up"). The rows
+    left stale are never read (the flow advance and the grain pressures equal those with
+    every row fresh, bit for bit: tests/coupling/test_simulate.py)."""
     pow2 = lambda n: 1 << int(np.ceil(np.log2(max(n, 1))))  # noqa: E731
     k = max(512, pow2(n_reachable))
     return n_pores if k >= n_pores else k

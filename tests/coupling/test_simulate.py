@@ -399,3 +399,45 @@ def test_a_stopped_run_keeps_its_completed_steps(loose):
     assert res.status == "stopped"
     assert res.final.step == 2 and res.n_invaded.shape == (2,) and res.time.shape == (2,)
     assert np.max(np.abs(res.volume_error)) < 1e-8
+
+
+@pytest.mark.slow   # 200 s at load 2 (its own compilation of the fused step at 64 rows)
+def test_a_refresh_of_the_reachable_rows_is_all_the_flow_reads(loose, monkeypatch):
+    """Networks of more than 512 pores refresh only the table rows the front can reach in
+    the next advance (`follow.reachable_pores`). Forced here on the tiny pack (64 rows),
+    the rows left stale must never be read: at every coupling step the next flow advance
+    and the grain-facing pressures with the run's tables equal, bit for bit, those with
+    every row computed afresh (`pore_tables` of the current network). Bit-equality, not a
+    tolerance: the rows read are the same numbers or the flow would take other events.
+    The run must leave stale rows (else the check is empty)."""
+    import jax
+
+    from jwet.coupling import follow
+    from jwet.flow.tables import pore_tables
+
+    monkeypatch.setattr(follow, "table_rows",
+                        lambda n_pores, n_reach: min(n_pores, max(64, 1 << int(np.ceil(np.log2(max(n_reach, 1)))))))
+    pk, fluid = loose
+    opts = sim.CouplingOptions(max_coupling_steps=N_STEPS)
+    chunk = jax.jit(lambda net, tb, st, cap: fi.flow_chunk(net, tb, fluid, st, n_steps=opts.max_flow_steps,
+                                                           event_capacity=4 * opts.max_flow_steps,
+                                                           options=opts.flow, max_invaded=cap))
+    seen = {"stale": 0, "steps": 0}
+
+    def check(c):
+        fresh = pore_tables(c.net, c.fluid, opts.flow)
+        for f in ("kappa", "entry_pressure", "fill_pressure", "capacitor_volume", "kind"):
+            a, b = np.asarray(getattr(c.tables, f)), np.asarray(getattr(fresh, f))
+            seen["stale"] += int(np.sum(~((a == b) | (np.isnan(a) & np.isnan(b))).all(1)))
+        cap = c.flow.n_invaded + opts.invasions_per_step
+        ours, _ = chunk(c.net, c.tables, c.flow, cap)
+        ref, _ = chunk(c.net, fresh, c.flow, cap)
+        for f in ("pore_state", "pressure", "front_volume", "time", "inlet_pressure"):
+            np.testing.assert_array_equal(np.asarray(getattr(ours, f)), np.asarray(getattr(ref, f)), err_msg=f)
+        np.testing.assert_array_equal(np.asarray(step.grain_facing_pressure(c.net, c.tables, ref, c.pore_pressure)),
+                                      np.asarray(step.grain_facing_pressure(c.net, fresh, ref, c.pore_pressure)))
+        seen["steps"] += 1
+
+    res = sim.simulate(pk, fluid, options=opts, progress=check)
+    assert seen["steps"] == len(res.time) == N_STEPS
+    assert seen["stale"] > 0, "no stale row: the forced partial refresh did not happen"
