@@ -21,6 +21,7 @@ grain counts shares one capacity.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -79,8 +80,13 @@ def parking_positions(n: int, outer_radius: float, cutoff: float, half_box: floa
     return pts[far][:n]
 
 
+@functools.lru_cache(maxsize=None)
 def make_neighbor_fn(config: NeighborConfig):
-    """The jax-md neighbour-list functions for ``config`` (Dense format, cell list)."""
+    """The jax-md neighbour-list functions for ``config`` (Dense format, cell list), one
+    object per config: a list carries its ``update_fn`` in a static field, so lists made by
+    two calls of ``partition.neighbor_list`` have different tree structures, and every
+    jitted function of a grain state (the fused coupling step among them) compiles again
+    for each; with one object per config, every run on equal settings shares them."""
     displacement, _ = space.free()
     box = 2.0 * config.half_box
     return partition.neighbor_list(

@@ -441,3 +441,18 @@ def test_a_refresh_of_the_reachable_rows_is_all_the_flow_reads(loose, monkeypatc
     res = sim.simulate(pk, fluid, options=opts, progress=check)
     assert seen["steps"] == len(res.time) == N_STEPS
     assert seen["stale"] > 0, "no stale row: the forced partial refresh did not happen"
+
+
+def test_runs_on_equal_settings_share_one_compiled_step(loose):
+    """Two runs on the same packing and options must hit the same compiled programs: their
+    states have one tree structure (a jax-md neighbour list carries its update function as
+    static data, so a new function per run made every jitted step, the fused coupling step
+    among them, compile again for each run: 40 s a run on the tiny scene, and thousands of
+    code mappings, until a long session ran out of them)."""
+    import jax
+
+    pk, fluid = loose
+    opts = sim.CouplingOptions(max_coupling_steps=1)
+    a, b = sim.init_coupled(pk, fluid, None, opts), sim.init_coupled(pk, fluid, None, opts)
+    assert jax.tree.structure(a.state) == jax.tree.structure(b.state)
+    assert a.system == b.system and hash(a.system) == hash(b.system)
