@@ -21,6 +21,11 @@ On the mini pack (jwet.sensitivity.examples: 93 grains, 222 pores), at the paper
 6. (``cavity_growth``) the cavity of a coupled tiny run (θ = 120°, φ0 = 0.77) after a fixed
    injected volume: central differences (±2 %) in θ, G, μ, Q, γ (forward runs);
    ``cavity_growth_gamma`` adds γ alone to the stored table (against a rerun base);
+   ``cavity_growth_wide`` the same secants at ±10 %; ``cavity_noise`` the round-off noise
+   floor of one run (6 runs from the packing moved by 1e-12 R_min) and which stored secants it
+   resolves; ``cavity_ensemble`` the table on ensemble means (8 moved packings per point,
+   ±10 %, with standard errors): the table to read, since one coupled run is a sample of a
+   run that is chaotic at round-off (docs/sensitivity.md, "Cavity growth");
 7. (``small_preconditioner``) the block-Jacobi preconditioned Newton–Krylov equilibrium
    against the dense one and the unpreconditioned GMRES on the ``small`` scene, one process;
 8. (``material_calibration``) G and μ recovered together by optax's L-BFGS from the creep
@@ -368,18 +373,7 @@ def cavity_part(theta=120.0, phi0=0.77, rel=0.02, injected_volume=None,
     ``merge``: add ``params`` to the stored table (``cavity_growth`` in the JSON) instead of
     replacing it; the base run is redone and its difference from the stored base recorded
     (``base_rerun_max_rel_diff``: the stored secants hold only if it is at round-off)."""
-    from jwet.grains.packing import pack
-    from jwet.io import load_packing, save_packing
-    from jwet.scene import scene_by_name
-
-    if TINY_PACK.exists():
-        pk = load_packing(TINY_PACK)
-    else:
-        pk = pack(scene_by_name("tiny"), phi0, seed=7)
-        TINY_PACK.parent.mkdir(parents=True, exist_ok=True)
-        save_packing(TINY_PACK, pk)
-    q = fi.rate_for_capillary_number(0.5, pk.scene)
-    fluid = fi.paper_fluids(theta, q)
+    pk, fluid, _ = _tiny_cavity_case(theta, phi0)
     v_star = CAVITY_VOLUME if injected_volume is None else injected_volume
     t0 = time.perf_counter()
 
@@ -409,6 +403,85 @@ def cavity_part(theta=120.0, phi0=0.77, rel=0.02, injected_volume=None,
         out["wall_s_all_runs" if not merge else f"wall_s_{name}"] = time.perf_counter() - t0
         # partial results after each parameter (a long part on a loaded machine)
         OUT.write_text(json.dumps({**json.loads(OUT.read_text()), "cavity_growth": out}, indent=1))
+    return out
+
+
+def _tiny_cavity_case(theta=120.0, phi0=0.77):
+    """The tiny pack (seed 7), its fluids at Ca* = 0.5, the nominal material: the cavity case."""
+    from jwet.grains.packing import pack
+    from jwet.io import load_packing, save_packing
+    from jwet.scene import scene_by_name
+
+    if TINY_PACK.exists():
+        pk = load_packing(TINY_PACK)
+    else:
+        pk = pack(scene_by_name("tiny"), phi0, seed=7)
+        TINY_PACK.parent.mkdir(parents=True, exist_ok=True)
+        save_packing(TINY_PACK, pk)
+    return pk, fi.paper_fluids(theta, fi.rate_for_capillary_number(0.5, pk.scene)), GrainMaterial()
+
+
+def cavity_noise_part(n_runs=6, displacement=1e-12):
+    """The round-off noise floor of the cavity table (``outcomes.cavity_growth_noise``): the
+    nominal run from the packing moved by 1e-12 R_min, ``n_runs`` times, and what it makes of
+    each stored secant (``secant_noise`` at the table's step; ``resolved``: |E| > 2 σ_E)."""
+    pk, fluid, mat = _tiny_cavity_case()
+    stored = json.loads(OUT.read_text())["cavity_growth"]
+
+    def show(name, r):
+        print(f"  {name}: {({k: r[k] for k in outc.CAVITY_OUTCOMES})} steps {r['coupling_steps']}", flush=True)
+
+    t0 = time.perf_counter()
+    noise = outc.cavity_growth_noise(pk, fluid, mat, CAVITY_VOLUME, n_runs=n_runs, displacement=displacement,
+                                     progress=show)
+    noise["wall_s"] = time.perf_counter() - t0
+    tables = {key: stored[key] for key in ("elasticities", "elasticities_rel_0.1") if key in stored}
+    for key, tab in tables.items():
+        rel = 0.1 if key.endswith("0.1") else stored["relative_step"]
+        sig = outc.secant_noise(noise, stored["base"], rel)
+        noise[f"secant_std_rel_{rel:g}"] = sig
+        noise[f"resolved_rel_{rel:g}"] = {p: {k: bool(abs(row[k]) > 2 * sig[k]) for k in outc.CAVITY_OUTCOMES}
+                                         for p, row in tab.items()}
+    out = {**stored, "noise": noise}
+    OUT.write_text(json.dumps({**json.loads(OUT.read_text()), "cavity_growth": out}, indent=1))
+    return out
+
+
+def cavity_wide_part(rel=0.1):
+    """The cavity table at ±``rel`` (10 %) on the stored base: a step 5× the default, for the
+    secants that the round-off noise hides at 2 % (``cavity_noise``)."""
+    pk, fluid, mat = _tiny_cavity_case()
+    stored = json.loads(OUT.read_text())["cavity_growth"]
+    base = {**stored["base"], "series": stored["base_series"]}
+
+    def show(name, r):
+        print(f"  {name}: {({k: r[k] for k in outc.CAVITY_OUTCOMES})} steps {r['coupling_steps']}", flush=True)
+
+    t0 = time.perf_counter()
+    one = outc.cavity_growth_elasticities(pk, fluid, mat, CAVITY_VOLUME, rel=rel, base=base, progress=show,
+                                          params=("contact_angle", "shear_modulus", "friction", "injection_rate",
+                                                  "surface_tension"))
+    out = {**stored, f"elasticities_rel_{rel:g}": one["elasticities"], f"wall_s_rel_{rel:g}": time.perf_counter() - t0}
+    OUT.write_text(json.dumps({**json.loads(OUT.read_text()), "cavity_growth": out}, indent=1))
+    return out
+
+
+def cavity_ensemble_part(rel=0.1, n_runs=8):
+    """The cavity table on ensemble means (``outcomes.cavity_ensemble_elasticities``):
+    ``n_runs`` packings moved by 1e-12 R_min at p₀, p₊ and p₋ (±``rel``), the elasticity of
+    the mean with its standard error."""
+    pk, fluid, mat = _tiny_cavity_case()
+    stored = json.loads(OUT.read_text())["cavity_growth"]
+
+    def show(name, r):
+        print(f"  {name}: {({k: round(r[k], 6) for k in outc.CAVITY_OUTCOMES})} steps {r['coupling_steps']}",
+              flush=True)
+
+    t0 = time.perf_counter()
+    ens = outc.cavity_ensemble_elasticities(pk, fluid, mat, CAVITY_VOLUME, rel=rel, n_runs=n_runs, progress=show)
+    ens["wall_s"] = time.perf_counter() - t0
+    out = {**stored, "ensemble": ens}
+    OUT.write_text(json.dumps({**json.loads(OUT.read_text()), "cavity_growth": out}, indent=1))
     return out
 
 
@@ -556,14 +629,17 @@ def main():
              ("small_preconditioner", small_preconditioner_part),
              ("material_calibration", lambda: material_calibration_part(pos, rad)),
              ("cavity_growth", cavity_part),
-             ("cavity_growth_gamma", lambda: cavity_part(params=("surface_tension",), merge=True))]
+             ("cavity_growth_gamma", lambda: cavity_part(params=("surface_tension",), merge=True)),
+             ("cavity_growth_wide", cavity_wide_part),
+             ("cavity_noise", cavity_noise_part),
+             ("cavity_ensemble", cavity_ensemble_part)]
     only = set(sys.argv[1:])
     for name, fn in parts:
         if only and name not in only:
             continue
         t0 = time.perf_counter()
         print(name, flush=True)
-        key = "cavity_growth" if name == "cavity_growth_gamma" else name   # γ merges into the cavity table
+        key = "cavity_growth" if name.startswith("cavity_") else name   # these merge into the cavity table
         result[key] = fn()
         result[key]["part_wall_s" if key == name else f"part_wall_s_{name}"] = time.perf_counter() - t0
         result[key]["load_average_after" if key == name else f"load_average_after_{name}"] = list(os.getloadavg())

@@ -49,7 +49,7 @@ def main(argv=None):
     d = scene.mean_diameter
     with h5py.File(run_dir / "run.h5") as f:
         info = json.loads(f.attrs["info"]) if "info" in f.attrs else {}
-        status = str(f.attrs.get("status", "unknown"))
+        status = str(f.attrs.get("status_name", f.attrs.get("status", "unknown")))
         steps_t, steps_p = f["steps/time"][:], f["steps/inlet_pressure"][:]
         volume_error = f["steps/volume_error"][:]
     disp = np.linalg.norm(np.asarray(c.grain_state.position) - c.initial_positions, axis=1) / d

@@ -17,6 +17,8 @@ loads (:mod:`jwet.sensitivity.equilibrium`, e.g. the cavity radius of a loaded p
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from jwet.flow import driver
@@ -143,3 +145,87 @@ def cavity_growth_elasticities(packing, fluid: fi.FluidProperties, material, inj
         table[name]["plus_minus"] = {k: [hi[k], lo[k]] for k in CAVITY_OUTCOMES}
     base = {k: v for k, v in base.items() if k != "series"}
     return dict(base=base, relative_step=rel, injected_volume_m3=injected_volume, elasticities=table)
+
+
+def cavity_growth_ensemble(packing, fluid: fi.FluidProperties, material, injected_volume: float, *,
+                           n_runs: int = 6, displacement: float = 1e-12, seed: int = 0, options=None,
+                           progress=None, label: str = "run") -> dict:
+    """:func:`cavity_growth` over ``n_runs`` copies of the packing, each with every grain
+    centre moved by ``displacement`` × R_min × a standard normal vector (1e-12: a few ulps
+    of a position; ``seed`` fixes the moves, so two ensembles of one seed start from the
+    same packings). Returns the outcomes of every run, their mean, standard deviation
+    (ddof 1) and the standard error of the mean.
+
+    A loose pack's coupled run is chaotic: a capped relaxation ends at a state that is not
+    an equilibrium, so a perturbation at round-off changes which pore invades next and the
+    run departs from the unperturbed one (docs/capillary.md, "Cost and start-up": 76, 96
+    and 89 coupling steps to breakthrough on the default tiny run moved by 0, 1e-12 and
+    1e-10 R_min). One run is then a sample: its outcome at the nominal parameters has the
+    spread ``std`` (the noise floor of a secant, :func:`secant_noise`), and the ensemble
+    mean is the outcome whose sensitivity is meaningful."""
+    rng = np.random.default_rng(seed)
+    pos = np.asarray(packing.positions)
+    r_min = float(np.min(np.asarray(packing.radii)))
+    runs = []
+    for k in range(n_runs):
+        moved = dataclasses.replace(packing, positions=pos + displacement * r_min * rng.standard_normal(pos.shape))
+        runs.append(cavity_growth(moved, fluid, material, injected_volume, options=options))
+        if progress is not None:
+            progress(f"{label} {k + 1}/{n_runs}", runs[-1])
+    values = {k: [r[k] for r in runs] for k in CAVITY_OUTCOMES}
+    std = {k: float(np.std(v, ddof=1)) if n_runs > 1 else float("nan") for k, v in values.items()}
+    return dict(displacement_over_r_min=displacement, n_runs=n_runs, seed=seed, runs=values,
+                coupling_steps=[r["coupling_steps"] for r in runs],
+                mean={k: float(np.mean(v)) for k, v in values.items()}, std=std,
+                sem={k: v / np.sqrt(n_runs) for k, v in std.items()})
+
+
+def cavity_ensemble_elasticities(packing, fluid: fi.FluidProperties, material, injected_volume: float,
+                                 rel: float = 0.1, params=("contact_angle", "surface_tension", "injection_rate",
+                                                           "shear_modulus", "friction"),
+                                 n_runs: int = 6, displacement: float = 1e-12, seed: int = 0, options=None,
+                                 progress=None) -> dict:
+    """{param: {outcome: (m₊ − m₋) / (2 rel m₀)}} with m the ensemble means of
+    :func:`cavity_growth_ensemble` (the same ``seed``: the same moved packings at p₀, p₊ and
+    p₋), and each elasticity's standard error √(sem₊² + sem₋²) / (2 rel |m₀|). The secant
+    of a chaotic run's mean outcome, not of one sample (:func:`cavity_growth_elasticities`)."""
+    from jwet.params import GrainMaterial
+
+    material = GrainMaterial() if material is None else material
+    kw = dict(n_runs=n_runs, displacement=displacement, seed=seed, options=options, progress=progress)
+    base = cavity_growth_ensemble(packing, fluid, material, injected_volume, label="base", **kw)
+    p0 = np.asarray(evs.fluid_vector(fluid))
+    table, err = {}, {}
+    for name in params:
+        ends = []
+        for sgn in (1.0, -1.0):
+            if name in evs.FLUID_PARAMS:
+                p = p0.copy()
+                p[evs.FLUID_PARAMS.index(name)] *= 1.0 + sgn * rel
+                f, m = evs.fluid_from_vector(p), material
+            else:
+                f = fluid
+                m = material.replace(**{name: float(getattr(material, name)) * (1.0 + sgn * rel)})
+            ends.append(cavity_growth_ensemble(packing, f, m, injected_volume,
+                                               label=f"{name} {'+' if sgn > 0 else '-'}", **kw))
+        hi, lo = ends
+        m0 = base["mean"]
+        table[name] = {k: float((hi["mean"][k] - lo["mean"][k]) / (2 * rel * m0[k])) for k in CAVITY_OUTCOMES}
+        err[name] = {k: float(np.hypot(hi["sem"][k], lo["sem"][k]) / (2 * rel * abs(m0[k]))) for k in CAVITY_OUTCOMES}
+        table[name]["plus_minus_mean"] = {k: [hi["mean"][k], lo["mean"][k]] for k in CAVITY_OUTCOMES}
+    return dict(base=base, relative_step=rel, injected_volume_m3=injected_volume, elasticities=table,
+                standard_errors=err)
+
+
+def cavity_growth_noise(packing, fluid: fi.FluidProperties, material, injected_volume: float, **kwargs) -> dict:
+    """The round-off noise floor of :func:`cavity_growth`: :func:`cavity_growth_ensemble`
+    at the nominal parameters (its ``std``)."""
+    return cavity_growth_ensemble(packing, fluid, material, injected_volume, label="noise", **kwargs)
+
+
+def secant_noise(noise: dict, base: dict, rel: float) -> dict:
+    """{outcome: √2 σ_y / (2 rel |y|)}: the standard deviation of a central-difference
+    elasticity at step ``rel`` of one run per point that the round-off noise σ_y
+    (:func:`cavity_growth_noise`) alone gives, at the base value y."""
+    return {k: float(np.sqrt(2.0) * noise["std"][k] / (2.0 * rel * abs(base[k]))) if base[k] != 0 else float("nan")
+            for k in CAVITY_OUTCOMES}

@@ -48,3 +48,36 @@ def test_cavity_growth_reads_the_run_at_the_injected_volume():
     assert out["n_invaded"] == plain.n_invaded[k - 1]
     with pytest.raises(ValueError, match="before the injected volume"):
         outc.cavity_growth(pk, fluid, mat, 1e3 * v_star, options=sim.CouplingOptions(max_coupling_steps=2))
+
+
+@pytest.mark.slow
+def test_an_ensemble_of_unmoved_packings_has_no_spread(monkeypatch):
+    """`cavity_growth_ensemble` with a zero displacement runs the same program on the same
+    input n times: every outcome must be the same number (std exactly 0, the mean equal to
+    one plain `cavity_growth`), or the noise floor it reports would include the code's own
+    non-determinism. With a displacement the moved packings must differ from the unmoved
+    one (the perturbation is applied) by about displacement × R_min."""
+    pos, rad = ex.mini_packing(cache=DATA / "mini_pack_phi080_seed3.npz")
+    pk = Packing(np.asarray(pos), np.asarray(rad), ex.MINI_SCENE, phi0=0.80, seed=3)
+    fluid = fi.paper_fluids(120.0, fi.rate_for_capillary_number(0.5, ex.MINI_SCENE))
+    mat = GrainMaterial()
+    opts = sim.CouplingOptions(max_coupling_steps=5)
+    one = outc.cavity_growth(pk, fluid, mat, 1e-12, options=opts)
+    ens = outc.cavity_growth_ensemble(pk, fluid, mat, 1e-12, n_runs=2, displacement=0.0, options=opts)
+    for k in outc.CAVITY_OUTCOMES:
+        assert ens["std"][k] == 0.0, k
+        assert ens["mean"][k] == one[k], k
+    moved = []
+    real = outc.cavity_growth
+
+    def spy(packing, *a, **kw):
+        moved.append(np.asarray(packing.positions))
+        return real(packing, *a, **kw)
+
+    monkeypatch.setattr(outc, "cavity_growth", spy)
+    outc.cavity_growth_ensemble(pk, fluid, mat, 1e-12, n_runs=2, displacement=1e-12, options=opts)
+    assert len(moved) == 2
+    r_min = float(np.min(rad))
+    for m in moved:
+        d = np.abs(m - np.asarray(pos))
+        assert 0 < d.max() < 1e-11 * r_min
