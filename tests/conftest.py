@@ -4,7 +4,26 @@ jwet itself never flips ``jax_enable_x64`` at import (it checks it at run start,
 jwet.config); the tests enable it once here, before any array is created.
 """
 
-import jax
+import os
+import tempfile
+
+#: One persistent XLA cache per test run, shared by its xdist workers: modules on two
+#: workers compile many of the same programs (the tiny scene's fused coupling step in the
+#: CLI, reliability and coupling modules), and the second worker then loads the executable
+#: the first stored (the same binary: results do not change). The controller makes the
+#: folder and removes it at the end (:func:`pytest_sessionfinish`); the workers inherit it
+#: through the environment and turn the cache on before JAX is imported. The C++ log level
+#: hides jaxlib 0.10.1's "machine feature" lines on every cache load (jwet.compile_cache).
+_CACHE_ENV = "JWET_TEST_XLA_CACHE"
+_OWN_CACHE = None
+if "PYTEST_XDIST_WORKER" not in os.environ and _CACHE_ENV not in os.environ:
+    _OWN_CACHE = tempfile.mkdtemp(prefix="jwet-tests-xla-")
+    os.environ[_CACHE_ENV] = _OWN_CACHE
+if "PYTEST_XDIST_WORKER" in os.environ and _CACHE_ENV in os.environ and "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ[_CACHE_ENV]
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -53,3 +72,11 @@ def _release_compiled_code():
 
         jax.clear_caches()
         gc.collect()
+
+
+def pytest_sessionfinish(session):
+    """The process that made the run's XLA cache folder (the controller) removes it."""
+    if _OWN_CACHE is not None:
+        import shutil
+
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
