@@ -105,6 +105,17 @@ def cavity_growth(packing, fluid: fi.FluidProperties, material, injected_volume:
                                                                          / area_port).tolist()))
 
 
+def _scaled(fluid: fi.FluidProperties, material, name: str, factor: float):
+    """(fluid, material) with the parameter ``name`` multiplied by ``factor``: a fluid
+    parameter (:data:`jwet.sensitivity.events.FLUID_PARAMS`) or a material one
+    (``shear_modulus``, ``friction``, ``poisson_ratio``)."""
+    if name in evs.FLUID_PARAMS:
+        p = np.asarray(evs.fluid_vector(fluid)).copy()
+        p[evs.FLUID_PARAMS.index(name)] *= factor
+        return evs.fluid_from_vector(p), material
+    return fluid, material.replace(**{name: float(getattr(material, name)) * factor})
+
+
 def cavity_growth_elasticities(packing, fluid: fi.FluidProperties, material, injected_volume: float,
                                rel: float = 0.02, params=("contact_angle", "surface_tension", "injection_rate",
                                                           "shear_modulus", "friction"),
@@ -123,19 +134,11 @@ def cavity_growth_elasticities(packing, fluid: fi.FluidProperties, material, inj
         base = cavity_growth(packing, fluid, material, injected_volume, options=options)
         if progress is not None:
             progress("base", base)
-    p0 = np.asarray(evs.fluid_vector(fluid))
     table = {}
     for name in params:
         runs = []
         for sgn in (1.0, -1.0):
-            if name in evs.FLUID_PARAMS:
-                i = evs.FLUID_PARAMS.index(name)
-                p = p0.copy()
-                p[i] *= 1.0 + sgn * rel
-                f, m = evs.fluid_from_vector(p), material
-            else:
-                f = fluid
-                m = material.replace(**{name: float(getattr(material, name)) * (1.0 + sgn * rel)})
+            f, m = _scaled(fluid, material, name, 1.0 + sgn * rel)
             runs.append(cavity_growth(packing, f, m, injected_volume, options=options))
             if progress is not None:
                 progress(f"{name} {'+' if sgn > 0 else '-'}", runs[-1])
@@ -194,18 +197,11 @@ def cavity_ensemble_elasticities(packing, fluid: fi.FluidProperties, material, i
     material = GrainMaterial() if material is None else material
     kw = dict(n_runs=n_runs, displacement=displacement, seed=seed, options=options, progress=progress)
     base = cavity_growth_ensemble(packing, fluid, material, injected_volume, label="base", **kw)
-    p0 = np.asarray(evs.fluid_vector(fluid))
     table, err = {}, {}
     for name in params:
         ends = []
         for sgn in (1.0, -1.0):
-            if name in evs.FLUID_PARAMS:
-                p = p0.copy()
-                p[evs.FLUID_PARAMS.index(name)] *= 1.0 + sgn * rel
-                f, m = evs.fluid_from_vector(p), material
-            else:
-                f = fluid
-                m = material.replace(**{name: float(getattr(material, name)) * (1.0 + sgn * rel)})
+            f, m = _scaled(fluid, material, name, 1.0 + sgn * rel)
             ends.append(cavity_growth_ensemble(packing, f, m, injected_volume,
                                                label=f"{name} {'+' if sgn > 0 else '-'}", **kw))
         hi, lo = ends
