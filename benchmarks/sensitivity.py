@@ -364,9 +364,16 @@ CAVITY_VOLUME = 1.5e-10
 TINY_PACK = ROOT / "benchmarks" / ".cache" / "packing_tiny_0.77_seed7.h5"
 
 
-def cavity_part(theta=120.0, phi0=0.77, rel=0.02, injected_volume=None,
-                params=("contact_angle", "shear_modulus", "friction", "injection_rate", "surface_tension"),
-                merge=False):
+#: The parameters of the cavity table, in its row order.
+CAVITY_PARAMS = ("contact_angle", "shear_modulus", "friction", "injection_rate", "surface_tension")
+
+
+def _show_cavity(name, r):
+    """One line of progress per coupled run of the cavity parts."""
+    print(f"  {name}: {({k: round(r[k], 6) for k in outc.CAVITY_OUTCOMES})} steps {r['coupling_steps']}", flush=True)
+
+
+def cavity_part(theta=120.0, phi0=0.77, rel=0.02, injected_volume=None, params=CAVITY_PARAMS, merge=False):
     """Cavity growth of a coupled run on the tiny scene (θ = 120°, φ0 = 0.77, Ca* = 0.5):
     central-difference secants (±rel) of the cavity at a fixed injected volume.
 
@@ -377,12 +384,8 @@ def cavity_part(theta=120.0, phi0=0.77, rel=0.02, injected_volume=None,
     v_star = CAVITY_VOLUME if injected_volume is None else injected_volume
     t0 = time.perf_counter()
 
-    def show(name, r):
-        print(f"  {name}: {({k: r[k] for k in outc.CAVITY_OUTCOMES})} steps {r['coupling_steps']} {r['wall_s']:.0f} s",
-              flush=True)
-
     base = outc.cavity_growth(pk, fluid, GrainMaterial(), v_star)
-    show("base", base)
+    _show_cavity("base", base)
     out = dict(scene="tiny (R_out 2.5 mm), seed 7", theta_deg=theta, phi0=phi0, n_grains=int(pk.n_grains),
                capillary_number=0.5, base_series=base["series"], elasticities={})
     if merge:
@@ -393,7 +396,7 @@ def cavity_part(theta=120.0, phi0=0.77, rel=0.02, injected_volume=None,
         print("  base rerun vs stored, max rel diff", out["base_rerun_max_rel_diff"], flush=True)
     for name in params:
         one = outc.cavity_growth_elasticities(pk, fluid, GrainMaterial(), v_star, rel=rel, params=(name,),
-                                              base=base, progress=show)
+                                              base=base, progress=_show_cavity)
         if merge:   # the stored secants keep their base; the merged ones are against the rerun's
             out["base_rerun"] = one["base"]
             out["secants_against_base_rerun"] = sorted({*out.get("secants_against_base_rerun", []), name})
@@ -428,23 +431,20 @@ def cavity_noise_part(n_runs=6, displacement=1e-12):
     pk, fluid, mat = _tiny_cavity_case()
     stored = json.loads(OUT.read_text())["cavity_growth"]
 
-    def show(name, r):
-        print(f"  {name}: {({k: r[k] for k in outc.CAVITY_OUTCOMES})} steps {r['coupling_steps']}", flush=True)
-
     t0 = time.perf_counter()
     noise = outc.cavity_growth_noise(pk, fluid, mat, CAVITY_VOLUME, n_runs=n_runs, displacement=displacement,
-                                     progress=show)
+                                     progress=_show_cavity)
     noise["wall_s"] = time.perf_counter() - t0
-    tables = {key: stored[key] for key in ("elasticities", "elasticities_rel_0.1") if key in stored}
-    for key, tab in tables.items():
-        rel = 0.1 if key.endswith("0.1") else stored["relative_step"]
+    steps = {"elasticities": stored["relative_step"], "elasticities_rel_0.1": 0.1}   # table: its ±step
+    for key, rel in steps.items():
+        if key not in stored:
+            continue
+        tab = stored[key]
         sig = outc.secant_noise(noise, stored["base"], rel)
         noise[f"secant_std_rel_{rel:g}"] = sig
         noise[f"resolved_rel_{rel:g}"] = {p: {k: bool(abs(row[k]) > 2 * sig[k]) for k in outc.CAVITY_OUTCOMES}
                                          for p, row in tab.items()}
-    out = {**stored, "noise": noise}
-    OUT.write_text(json.dumps({**json.loads(OUT.read_text()), "cavity_growth": out}, indent=1))
-    return out
+    return {**stored, "noise": noise}
 
 
 def cavity_wide_part(rel=0.1):
@@ -454,16 +454,10 @@ def cavity_wide_part(rel=0.1):
     stored = json.loads(OUT.read_text())["cavity_growth"]
     base = {**stored["base"], "series": stored["base_series"]}
 
-    def show(name, r):
-        print(f"  {name}: {({k: r[k] for k in outc.CAVITY_OUTCOMES})} steps {r['coupling_steps']}", flush=True)
-
     t0 = time.perf_counter()
-    one = outc.cavity_growth_elasticities(pk, fluid, mat, CAVITY_VOLUME, rel=rel, base=base, progress=show,
-                                          params=("contact_angle", "shear_modulus", "friction", "injection_rate",
-                                                  "surface_tension"))
-    out = {**stored, f"elasticities_rel_{rel:g}": one["elasticities"], f"wall_s_rel_{rel:g}": time.perf_counter() - t0}
-    OUT.write_text(json.dumps({**json.loads(OUT.read_text()), "cavity_growth": out}, indent=1))
-    return out
+    one = outc.cavity_growth_elasticities(pk, fluid, mat, CAVITY_VOLUME, rel=rel, base=base, progress=_show_cavity,
+                                          params=CAVITY_PARAMS)
+    return {**stored, f"elasticities_rel_{rel:g}": one["elasticities"], f"wall_s_rel_{rel:g}": time.perf_counter() - t0}
 
 
 def cavity_ensemble_part(rel=0.1, n_runs=8):
@@ -473,16 +467,11 @@ def cavity_ensemble_part(rel=0.1, n_runs=8):
     pk, fluid, mat = _tiny_cavity_case()
     stored = json.loads(OUT.read_text())["cavity_growth"]
 
-    def show(name, r):
-        print(f"  {name}: {({k: round(r[k], 6) for k in outc.CAVITY_OUTCOMES})} steps {r['coupling_steps']}",
-              flush=True)
-
     t0 = time.perf_counter()
-    ens = outc.cavity_ensemble_elasticities(pk, fluid, mat, CAVITY_VOLUME, rel=rel, n_runs=n_runs, progress=show)
+    ens = outc.cavity_ensemble_elasticities(pk, fluid, mat, CAVITY_VOLUME, rel=rel, n_runs=n_runs,
+                                            params=CAVITY_PARAMS, progress=_show_cavity)
     ens["wall_s"] = time.perf_counter() - t0
-    out = {**stored, "ensemble": ens}
-    OUT.write_text(json.dumps({**json.loads(OUT.read_text()), "cavity_growth": out}, indent=1))
-    return out
+    return {**stored, "ensemble": ens}
 
 
 def flow_window_part(net, fluid, k=6):
